@@ -43,7 +43,7 @@ STAGES = ("load", "lowpoly", "unwrap", "tangents", "raster", "rays", "shading", 
 def _cube_case(folder):
     """The bumpy cube onto its cube scaled 4.16 (as tests/test_bake.py makes it)."""
     sys.path.insert(0, str(REPO))
-    from pipeline.meshio import load_mesh
+    from pipeline.bake.meshio import load_mesh
 
     shared = REPO.parent / "shared" / "data" / "meshes"
     low = Path(folder) / "cube416.obj"
@@ -76,7 +76,7 @@ def load_average():
 
 def run_bake(code, high, low, extra, res, out, supersample=1, tile=None, timeout=1800):
     """Run one bake as a child process; wall time, peak RSS and the manifest's stage times."""
-    cmd = [sys.executable, "-m", "pipeline.cli", "bake", high, "--low", low, "--out", out,
+    cmd = [sys.executable, "-m", "parallax.cli", "bake", high, "--low", low, "--out", out,
            "--resolution", str(res), "--quiet"] + extra
     if supersample > 1:
         cmd += ["--supersample", str(supersample)]
@@ -124,10 +124,10 @@ def ray_probe(code, case, res, folder, batches=(None,)):
     """
     import numpy as np
 
-    from pipeline import maps
-    from pipeline.meshio import load_mesh
-    from pipeline.raster import rasterize
-    from pipeline.rays import RayScene
+    from pipeline.geometry import maps
+    from pipeline.bake.meshio import load_mesh
+    from pipeline.geometry.raster import rasterize
+    from pipeline.bake.rays import RayScene
 
     high_path, low_path, extra = case_inputs(case, folder)
     t0 = time.perf_counter()

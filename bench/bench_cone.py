@@ -38,7 +38,7 @@ def load_depth(name, size):
     """The named depth map's first channel resized to ``size`` x ``size``, float32 in [0, 1]."""
     from skimage.transform import resize
 
-    from pipeline.imageio import read_image
+    from pipeline.asset.images import read_image
 
     depth = read_image(MAPS[name], channel=0)[:, :, 0]
     if depth.shape != (size, size):
@@ -48,7 +48,7 @@ def load_depth(name, size):
 
 def time_bake(depth, tile, repeat):
     """Best of ``repeat`` bakes: (wall s, CPU s of that bake, peak traced MiB, cone map)."""
-    from pipeline.cone import relaxed_cone_map
+    from pipeline.geometry.cone import relaxed_cone_map
 
     best = None
     for _ in range(repeat):
@@ -73,7 +73,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if str(REPO) not in sys.path:
         sys.path.insert(0, str(REPO))
-    from pipeline.cone import relaxed_cone_map
+    from pipeline.geometry.cone import relaxed_cone_map
 
     relaxed_cone_map(load_depth(args.maps[0], 64))  # warm-up (imports, first allocations)
     rows = []

@@ -27,9 +27,9 @@ from typing import Optional
 
 import numpy as np
 
-from pipeline.meshio import file_sha256
+from pipeline.bake.meshio import file_sha256
 
-from . import ground_truth
+from bench import ground_truth
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO_ROOT.parent / "shared" / "data"

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import texels as texels_mod
+from bench import texels as texels_mod
 
 
 @dataclass(frozen=True)
@@ -128,7 +128,7 @@ def read_glb_frame(path):
     -------
     TangentFrame
     """
-    from pipeline.gltf import read_glb
+    from pipeline.asset.gltf import read_glb
 
     uvs, normals, tangents, signs = [], [], [], []
     for prim in read_glb(path):

@@ -17,7 +17,7 @@ from typing import Optional
 
 import numpy as np
 
-from . import texels as texels_mod
+from bench import texels as texels_mod
 
 _RAY_CHUNK = 1 << 21
 
@@ -257,7 +257,7 @@ def rays_truth(high_vertices, high_faces, P, N, front, back, bump=None, high_nor
     -------
     dict with ``h_mesh``, ``h_nearest``, ``n_mesh`` and (with ``bump``) ``h_analytic``, ``n_analytic``
     """
-    from .cases import smooth_normals
+    from bench.cases import smooth_normals
 
     t, face, bary = cast_first_hit(high_vertices, high_faces, P + front * N, -N, front + back)
     h_mesh = front - t
@@ -298,7 +298,7 @@ def texel_truth(case, resolution, low=None, high=None, high_normals=None, chunk=
     -------
     TexelTruth
     """
-    from .cases import read_high, read_obj_low, smooth_normals
+    from bench.cases import read_high, read_obj_low, smooth_normals
 
     low = read_obj_low(case.low) if low is None else low
     high_v, high_f = read_high(case.high) if high is None else high

@@ -77,7 +77,7 @@ def main(argv=None):
     import pymeshlab
 
     from bench import cases, evaluate, ground_truth, texels
-    from pipeline.imageio import write_exr, write_png
+    from pipeline.asset.images import write_exr, write_png
 
     timings = {"python_import": time.perf_counter() - t0}
     res = args.resolution

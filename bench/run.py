@@ -106,7 +106,7 @@ def tool_command(tool, case, res, out, args):
     """The command line that bakes ``case`` at ``res`` with ``tool`` into ``out``."""
     common = ["--front", repr(case.front), "--back", repr(case.back), "--padding", str(args.padding)]
     if tool == "ours":
-        cmd = [sys.executable, "-m", "pipeline.cli", "bake", str(case.high), "--low", str(case.low),
+        cmd = [sys.executable, "-m", "parallax.cli", "bake", str(case.high), "--low", str(case.low),
                "--out", str(out), "--resolution", str(res), "--quiet"] + common
         if args.supersample > 1:
             cmd += ["--supersample", str(args.supersample)]
@@ -128,7 +128,7 @@ def _at(image, texels):
 
 
 def score_ours(out, truth):
-    from pipeline.imageio import read_image
+    from pipeline.asset.images import read_image
 
     manifest = json.loads((out / "asset.json").read_text())
     st = manifest["stats"]
@@ -176,7 +176,7 @@ def _subset(truth, keep):
 
 
 def score_blender(out, truth, case, low, high):
-    from pipeline.imageio import read_image
+    from pipeline.asset.images import read_image
 
     info = json.loads((out / "timings.json").read_text())
     timings = {k: v for k, v in info["timings_s"].items() if k != "total"}
@@ -220,7 +220,7 @@ def score_blender(out, truth, case, low, high):
 
 
 def score_meshlab(out, truth):
-    from pipeline.imageio import read_image
+    from pipeline.asset.images import read_image
 
     info = json.loads((out / "timings.json").read_text())
     timings = {k: v for k, v in info["timings_s"].items() if k != "total"}

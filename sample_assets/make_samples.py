@@ -9,7 +9,7 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from pipeline.samples import ensure_sample_assets  # noqa: E402
+from pipeline.bake.samples import ensure_sample_assets  # noqa: E402
 
 if __name__ == "__main__":
     folder = os.path.dirname(os.path.abspath(__file__))

@@ -35,9 +35,9 @@ def texel_frames(asset_dir, manifest):
     -------
     dict with index (k,), P (k,3), N (k,3) (interpolated, not normalised), T (k,3), w (k,)
     """
-    from pipeline import maps
-    from pipeline.gltf import read_glb
-    from pipeline.raster import rasterize
+    from pipeline.geometry import maps
+    from pipeline.asset.gltf import read_glb
+    from pipeline.geometry.raster import rasterize
 
     prim = read_glb(os.path.join(asset_dir, manifest["mesh"]))[0]
     w_, h_ = manifest["resolution"]

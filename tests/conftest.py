@@ -53,7 +53,7 @@ def golden(tmp_path):
     folder and name it. ``PARALLAX_UPDATE_GOLDEN=1`` (re)writes the golden image instead."""
     from skimage.metrics import structural_similarity
 
-    from pipeline.imageio import read_image, write_png
+    from pipeline.asset.images import read_image, write_png
 
     def check(image, name, tolerance=GOLDEN_SSIM_TOLERANCE):
         path = GOLDEN / name

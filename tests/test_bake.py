@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 from bakeutil import MESHES, angle_deg, texel_frames, write_obj
-from pipeline import maps
-from pipeline.bake import bake
-from pipeline.cli import main
-from pipeline.config import BakeConfig
-from pipeline.imageio import image_info, read_image
-from pipeline.samples import grid_mesh
+from pipeline.geometry import maps
+from pipeline.bake.bake import bake
+from parallax.cli import main
+from pipeline.bake.config import BakeConfig
+from pipeline.asset.images import image_info, read_image
+from pipeline.bake.samples import grid_mesh
 
 AMP = 0.05
 
@@ -85,7 +85,7 @@ def test_derived_normals_agree_with_baked(plane_bake):
 def test_outputs_formats_and_glb(plane_bake):
     import trimesh
 
-    from pipeline.gltf import read_glb
+    from pipeline.asset.gltf import read_glb
 
     m = plane_bake
     d = m["_dir"]
@@ -173,7 +173,7 @@ def test_bake_is_deterministic(tmp_path):
 
 
 def _scaled_cube(tmp_path, scale=4.16):
-    from pipeline.meshio import load_mesh
+    from pipeline.bake.meshio import load_mesh
 
     cube = load_mesh(MESHES / "cube.obj")
     return write_obj(tmp_path / "cube416.obj", cube.positions * scale, cube.faces, uvs=cube.uvs)
@@ -292,7 +292,7 @@ def test_bad_inputs_fail_cleanly(tmp_path, capsys):
     write_obj(tmp_path / "flat.obj", [[0, 0, 0], [1, 0, 0], [2, 0, 0]], [[0, 1, 2]])
     _bad(tmp_path, capsys, ["bake", str(tmp_path / "flat.obj"), "--low", cube], "degenerate")
     # a low-poly far from the high-poly: every ray misses
-    from pipeline.meshio import load_mesh
+    from pipeline.bake.meshio import load_mesh
 
     c = load_mesh(cube)
     far = write_obj(tmp_path / "far.obj", c.positions + 100.0, c.faces, uvs=c.uvs)
@@ -322,7 +322,7 @@ def test_partial_misses_reported(tmp_path):
 
 def test_cone_map_in_asset(tmp_path):
     """--cone writes cone.png: the relaxed cone map of the written depth map, listed and checked."""
-    from pipeline.cone import read_cone_png, relaxed_cone_map
+    from pipeline.geometry.cone import read_cone_png, relaxed_cone_map
 
     low = _scaled_cube(tmp_path)
     out = tmp_path / "cone"

@@ -14,14 +14,14 @@ import numpy as np
 import pytest
 
 from bakeutil import MESHES, write_obj
-from pipeline import bake as bake_module
-from pipeline import rays
-from pipeline.bake import bake
-from pipeline.cli import main
-from pipeline.config import BakeConfig
+from pipeline.bake import bake as bake_module
+from pipeline.bake import rays
+from pipeline.bake.bake import bake
+from parallax.cli import main
+from pipeline.bake.config import BakeConfig
 from pipeline.errors import UserError
-from pipeline.imageio import image_info, read_image
-from pipeline.samples import grid_mesh
+from pipeline.asset.images import image_info, read_image
+from pipeline.bake.samples import grid_mesh
 
 QUAD = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)
 QUAD_FACES = [[0, 1, 2], [0, 2, 3]]
@@ -36,7 +36,7 @@ def _digests(manifest):
 
 
 def _cube(tmp_path, scale=4.16):
-    from pipeline.meshio import load_mesh
+    from pipeline.bake.meshio import load_mesh
 
     cube = load_mesh(MESHES / "cube.obj")
     return write_obj(tmp_path / "cube416.obj", cube.positions * scale, cube.faces, uvs=cube.uvs)
@@ -163,7 +163,7 @@ def test_quiet_bake_prints_nothing_and_times_every_stage(tmp_path, capsys):
 def test_direct_embree_packets_agree_with_embreex():
     """The same nearest hits from 16-ray packets (ctypes) as from embreex's one-ray calls, and
     the same from any grouping of the rays into packets."""
-    from pipeline.rays import RayScene, packet_lanes
+    from pipeline.bake.rays import RayScene, packet_lanes
 
     import trimesh
 
@@ -192,9 +192,9 @@ def test_direct_embree_packets_agree_with_embreex():
 
 def test_fast_mesh_readers_match_trimesh(tmp_path):
     """Our OBJ and PLY readers give trimesh's faces, corner positions, UVs and normals."""
-    from pipeline import meshio
+    from pipeline.bake import meshio
 
-    from pipeline.samples import write_ply
+    from pipeline.bake.samples import write_ply
 
     files = [MESHES / "bumpy-cube.obj", MESHES / "cube.obj", MESHES / "spot" / "spot_triangulated.obj",
              MESHES / "teapot.obj"]
@@ -230,7 +230,7 @@ def test_fast_mesh_readers_match_trimesh(tmp_path):
 
 
 def test_png_encoder_round_trips_every_layout(tmp_path):
-    from pipeline.imageio import write_png_rows
+    from pipeline.asset.images import write_png_rows
 
     rng = np.random.default_rng(3)
     for channels, bits in ((1, 8), (1, 16), (2, 8), (3, 16), (4, 16)):

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.cli import main
-from pipeline.imageio import read_image, write_exr, write_png
+from parallax.cli import main
+from pipeline.asset.images import read_image, write_exr, write_png
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 MESHES = DATA / "meshes"
@@ -30,8 +30,8 @@ def bake_once(tmp_path_factory, name="cube", **options):
     """Bake the bumpy cube once per session and per option set; returns the asset folder."""
     key = (name, tuple(sorted(options.items())))
     if key not in _BAKED:
-        from pipeline.bake import bake
-        from pipeline.config import BakeConfig
+        from pipeline.bake.bake import bake
+        from pipeline.bake.config import BakeConfig
 
         root = tmp_path_factory.mktemp(f"baked-{name}")
         low = root / "cube416.obj"
@@ -141,7 +141,7 @@ def glb_path(folder):
 
 
 def validator_available():
-    from pipeline.check import find_gltf_validator
+    from pipeline.check.checks import find_gltf_validator
     node, package = find_gltf_validator()
     return bool(node and package)
 
@@ -329,7 +329,7 @@ def test_stale_pack_fails(asset, tmp_path):
 
 def embed_maps(folder, normal="normal.png", depth="depth.png"):
     """Rewrite the GLB embedding the folder's current ``normal`` and ``depth`` files (as the bake does)."""
-    from pipeline.gltf import read_glb, write_glb
+    from pipeline.asset.gltf import read_glb, write_glb
     path = glb_path(folder)
     prim = read_glb(path)[0]
     mat = dict(prim.material)
@@ -411,8 +411,8 @@ def test_normals_pointing_inwards_fail(asset, tmp_path):
 def test_green_on_a_coarse_curved_low_poly(tmp_path_factory, tmp_path):
     """Spot baked onto its 188-vertex control cage: the flat UV-gradient model fails here (the
     h * dN/du term of a coarse curved low-poly dominates); the displaced-surface model does not."""
-    from pipeline.bake import bake
-    from pipeline.config import BakeConfig
+    from pipeline.bake.bake import bake
+    from pipeline.bake.config import BakeConfig
     spot = MESHES / "spot"
     out = tmp_path / "spot"
     bake(BakeConfig(high=str(spot / "spot_triangulated.obj"), low=str(spot / "spot_control_mesh.obj"),
@@ -459,7 +459,7 @@ def test_stats_disagreeing_with_mask_fail(asset, tmp_path):
 
 @pytest.mark.parametrize("key", ["normal", "depth", "height", "normal_derived"])
 def test_padding_removed_fails(asset, tmp_path, key):
-    from pipeline.check import Asset, check_manifest, map_background
+    from pipeline.check.checks import Asset, check_manifest, map_background
     a = Asset(asset)
     check_manifest(a, None)
     covered = a.covered()
@@ -693,7 +693,7 @@ def test_bad_config_cannot_run(baked, tmp_path, capsys):
 
 
 def test_a_crashing_check_is_an_error_not_a_pass(baked, tmp_path, monkeypatch):
-    import pipeline.check as check
+    import pipeline.check.checks as check
 
     def broken(asset, config):
         raise ZeroDivisionError("boom")
@@ -718,7 +718,7 @@ def test_several_assets_in_one_run(baked, asset, tmp_path):
 @pytest.fixture
 def golden_gl(gl_ctx, monkeypatch):
     """Golden renders on the session's GL context (one context per process: see check.golden_context)."""
-    import pipeline.check as check
+    import pipeline.check.checks as check
     monkeypatch.setattr(check, "golden_context", lambda: gl_ctx)
     return gl_ctx
 

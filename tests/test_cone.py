@@ -20,10 +20,10 @@ import numpy as np
 import pytest
 from scipy.ndimage import gaussian_filter
 
-from pipeline import cone as cone_mod
-from pipeline.cone import (CONE_RATIO_MAX, decode_cone, descending_sides, encode_cone, read_cone_png,
+from pipeline.geometry import cone as cone_mod
+from pipeline.geometry.cone import (CONE_RATIO_MAX, decode_cone, descending_sides, encode_cone, read_cone_png,
                            relaxed_cone_map, write_cone_png)
-from pipeline.imageio import image_info, read_image
+from pipeline.asset.images import image_info, read_image
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 BRICKS = DATA / "textures" / "godot-material_testers" / "texture_bricks_depth.jpg"

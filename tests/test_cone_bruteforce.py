@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from pipeline.cone import decode_cone, encode_cone, relaxed_cone_map
+from pipeline.geometry.cone import decode_cone, encode_cone, relaxed_cone_map
 
 
 def brute_cone(depth, max_ratio=1.0):

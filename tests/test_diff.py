@@ -7,8 +7,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from pipeline.cli import main
-from pipeline.imageio import read_image, write_exr, write_png
+from parallax.cli import main
+from pipeline.asset.images import read_image, write_exr, write_png
 from test_check import bake_once, manifest, rehash, save_manifest
 
 
@@ -111,8 +111,8 @@ def test_a_second_real_bake_within_default_tolerances(old, tmp_path_factory, tmp
 
 
 def test_resolution_change_is_reported(old, tmp_path_factory, tmp_path):
-    from pipeline.bake import bake
-    from pipeline.config import BakeConfig
+    from pipeline.bake.bake import bake
+    from pipeline.bake.config import BakeConfig
     m = manifest(old)
     cfg = dict(m["config"])
     out = tmp_path / "r64"

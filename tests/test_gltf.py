@@ -10,9 +10,9 @@ import pytest
 
 from meshes import random_rotation, uv_sphere
 from pipeline.errors import UserError
-from pipeline.gltf import read_glb, write_glb
-from pipeline.imageio import write_png
-from pipeline.tangents import generate_tangents
+from pipeline.asset.gltf import read_glb, write_glb
+from pipeline.asset.images import write_png
+from pipeline.geometry.tangents import generate_tangents
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 MIRROR_GLB = DATA / "meshes" / "NormalTangentMirrorTest.glb"

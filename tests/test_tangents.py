@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from meshes import icosphere_uv, mirrored_quad, mirrored_strip, quad, random_rotation, uv_sphere
-from pipeline.gltf import read_glb
-from pipeline.tangents import bitangents, face_tangents, generate_tangents
+from pipeline.asset.gltf import read_glb
+from pipeline.geometry.tangents import bitangents, face_tangents, generate_tangents
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

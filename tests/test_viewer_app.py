@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from moderngl_window.context.base import BaseKeys
 
-from pipeline.imageio import read_image
+from pipeline.asset.images import read_image
 from viewer.app import KEY_HELP, ViewState, apply_action, build_keymap, window_class
 from viewer.context import window_config_instance
 from viewer.procedural import bumps_texture_set

@@ -16,9 +16,9 @@ from skimage.metrics import structural_similarity
 
 from pipeline.conventions import SCHEMA, SCHEMA_VERSION, conventions
 from pipeline.errors import UserError
-from pipeline.gltf import write_glb
-from pipeline.imageio import write_png
-from pipeline.manifest import write_manifest
+from pipeline.asset.gltf import write_glb
+from pipeline.asset.images import write_png
+from pipeline.asset.manifest import write_manifest
 from viewer.camera import OrbitCamera
 from viewer.geometry import grid_mesh
 from viewer.maps import ViewerWarning

@@ -181,7 +181,7 @@ def test_cone_map_cache_and_asset_cone_png(tmp_path, monkeypatch):
     cone.png is used as it is."""
     from test_viewer_asset import make_asset
 
-    from pipeline.cone import encode_cone, relaxed_cone_map, write_cone_png
+    from pipeline.geometry.cone import encode_cone, relaxed_cone_map, write_cone_png
     from viewer import conemap
     from viewer.scene import load_scene
 

@@ -37,8 +37,8 @@ def test_variants_parse():
 def test_render_and_compare_take_the_new_flags(gl_ctx, tmp_path, capsys):
     import json
 
-    from pipeline.cli import main
-    from pipeline.imageio import read_image
+    from parallax.cli import main
+    from pipeline.asset.images import read_image
     from viewer.procedural import write_texture_set
 
     files = write_texture_set(tmp_path / "set", domes_texture_set(96, 3, 0.35, 0.08))

@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from pipeline.cli import main
-from pipeline.imageio import read_image
+from parallax.cli import main
+from pipeline.asset.images import read_image
 from viewer.procedural import bumps_texture_set, write_texture_set
 
 
@@ -104,7 +104,7 @@ def test_depth_and_height_together_are_refused(texture_files, capsys):
 
 
 def test_size_mismatch_warns_and_still_renders(gl_ctx, texture_files, tmp_path, capsys):
-    from pipeline.imageio import write_png
+    from pipeline.asset.images import write_png
 
     small_depth = tmp_path / "small_depth.png"
     write_png(small_depth, read_image(texture_files["depth"])[::2, ::2], bits=16)

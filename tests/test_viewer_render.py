@@ -110,7 +110,7 @@ def line_row(result, column):
 
 def line_texture_set(grey_value, as_height, tmp_path):
     """Albedo with a dark horizontal line at v = 0.5; a constant grey map given as depth or height."""
-    from pipeline.imageio import write_png
+    from pipeline.asset.images import write_png
 
     albedo = np.full((128, 128, 3), 0.8, np.float32)
     albedo[62:66] = 0.05

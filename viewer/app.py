@@ -35,11 +35,11 @@ import moderngl
 import moderngl_window
 import numpy as np
 
-from .renderer import BACKGROUND, Renderer
-from .settings import DEBUG_VIEWS, RenderSettings
-from .shaders import build_program
-from .techniques import TECHNIQUES
-from .techniques import technique as lookup_technique
+from viewer.renderer import BACKGROUND, Renderer
+from viewer.settings import DEBUG_VIEWS, RenderSettings
+from viewer.shaders import build_program
+from viewer.techniques import TECHNIQUES
+from viewer.techniques import technique as lookup_technique
 
 KEY_HELP = __doc__[__doc__.index("Keys"):]
 LIGHT_ORBIT_DEG_PER_S = 40.0
@@ -191,7 +191,7 @@ class TextOverlay:
     """One line of text drawn with Pillow into a texture and blended over the frame."""
 
     def __init__(self, ctx, font_size=15):
-        from .compare import _font
+        from viewer.compare import _font
 
         self.ctx = ctx
         self.font = _font(font_size)
@@ -308,7 +308,7 @@ class ParallaxWindow(moderngl_window.WindowConfig):
         """Write the current frame to a PNG (default ``parallax-<technique>-<time>.png``)."""
         import os
 
-        from pipeline.imageio import write_png
+        from pipeline.asset.images import write_png
 
         width, height = self.wnd.buffer_size
         data = self.wnd.fbo.read(viewport=(0, 0, width, height), components=3)
@@ -334,7 +334,7 @@ def window_class(scene, technique="pom", settings=None, screenshot_dir="."):
 
 def run_viewer(scene, technique="pom", settings=None, size=(1100, 800), window="pyglet"):
     """Open the window and run until it is closed. Returns 0."""
-    from .context import window_config_instance
+    from viewer.context import window_config_instance
 
     config = window_config_instance(window_class(scene, technique, settings), window=window, size=size)
     moderngl_window.run_window_config_instance(config)

@@ -27,11 +27,11 @@ import numpy as np
 
 from pipeline.errors import UserError
 
-from .context import standalone_context
-from .renderer import OffscreenTarget, Renderer, frame_time_ms, render_offscreen
-from .scene import Scene, load_scene
-from .settings import RenderSettings
-from .techniques import REFERENCE, TECHNIQUE_NAMES, variant
+from viewer.context import standalone_context
+from viewer.renderer import OffscreenTarget, Renderer, frame_time_ms, render_offscreen
+from viewer.scene import Scene, load_scene
+from viewer.settings import RenderSettings
+from viewer.techniques import REFERENCE, TECHNIQUE_NAMES, variant
 
 DEFAULT_ANGLES = (0.0, 30.0, 60.0, 75.0)
 GRID_NAME, TABLE_NAME, PLOT_NAME = "compare.png", "compare.json", "error_vs_cost.png"

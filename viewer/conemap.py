@@ -29,7 +29,7 @@ import numpy as np
 
 from pipeline.errors import UserError
 
-from .maps import ViewerWarning
+from viewer.maps import ViewerWarning
 
 _MEMORY = {}
 
@@ -67,7 +67,7 @@ def baked_cone_values(depth, tile=True):
     (h, w) float32
         ``encode_cone(relaxed_cone_map(depth, tile=tile))``: the 16-bit grid values in [0, 1].
     """
-    from pipeline.cone import (
+    from pipeline.geometry.cone import (
         encode_cone,
         read_cone_png,
         relaxed_cone_map,

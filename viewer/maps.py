@@ -28,7 +28,7 @@ import numpy as np
 
 from pipeline.conventions import NORMAL_Y
 from pipeline.errors import UserError
-from pipeline.imageio import image_info, read_image
+from pipeline.asset.images import image_info, read_image
 
 CHANNELS = ("r", "g", "b", "a")
 DEFAULT_ALBEDO = 0.75

@@ -9,9 +9,9 @@ import os
 
 import numpy as np
 
-from pipeline.imageio import write_png
+from pipeline.asset.images import write_png
 
-from .maps import MaterialMaps, srgb_to_linear
+from viewer.maps import MaterialMaps, srgb_to_linear
 
 
 def texel_uv(width, height):

@@ -16,10 +16,10 @@ from dataclasses import dataclass
 import moderngl
 import numpy as np
 
-from .geometry import VERTEX_ATTRIBUTES, VERTEX_FORMAT
-from .settings import RenderSettings
-from .shaders import build_program
-from .techniques import technique as lookup_technique
+from viewer.geometry import VERTEX_ATTRIBUTES, VERTEX_FORMAT
+from viewer.settings import RenderSettings
+from viewer.shaders import build_program
+from viewer.techniques import technique as lookup_technique
 
 BACKGROUND = (0.08, 0.08, 0.09)
 TEXTURE_UNITS = {"u_albedo_map": 0, "u_normal_map": 1, "u_depth_map": 2}
@@ -158,7 +158,7 @@ class Renderer:
     def cone_texture(self):
         """The cone map texture (made, and if need be baked, on first use)."""
         if "u_cone_map" not in self.textures:
-            from .conemap import cone_texture_pixels
+            from viewer.conemap import cone_texture_pixels
 
             pixels = cone_texture_pixels(self.scene.maps, tile=self.scene.repeat)
             self.textures["u_cone_map"] = upload_texture(self.ctx, pixels, self.scene.repeat, "f4", mipmaps=False)
@@ -208,7 +208,7 @@ class Renderer:
             World units.
         tan_half_fov : float
         """
-        from .camera import look_at, perspective
+        from viewer.camera import look_at, perspective
 
         light = np.asarray(self.scene.light_position(settings), dtype=np.float64)
         centre, radius = self.scene.mesh.bounds

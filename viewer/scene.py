@@ -20,9 +20,9 @@ import numpy as np
 
 from pipeline.errors import UserError
 
-from .camera import OrbitCamera, spherical_direction
-from .geometry import SurfaceMesh, grid_mesh, plane_mesh, subdivide_mesh, with_uv_scale
-from .maps import (
+from viewer.camera import OrbitCamera, spherical_direction
+from viewer.geometry import SurfaceMesh, grid_mesh, plane_mesh, subdivide_mesh, with_uv_scale
+from viewer.maps import (
     MaterialMaps,
     ViewerWarning,
     load_texture_set,
@@ -138,7 +138,7 @@ class Scene:
         -------
         positions (n, 3) float32, normals (n, 3) float32, faces (m, 3) uint32
         """
-        from .geometry import sphere_mesh
+        from viewer.geometry import sphere_mesh
 
         if kind != "sphere":
             raise UserError(f"unknown probe {kind!r}: use sphere")
@@ -215,7 +215,7 @@ def mesh_from_primitives(primitives, path):
             normals = smooth_normals(prim.positions, faces)
         positions, uvs, tangents = prim.positions, prim.uvs, prim.tangents
         if tangents is None:
-            from pipeline.tangents import generate_tangents
+            from pipeline.geometry.tangents import generate_tangents
 
             warnings.warn(f"{path}: primitive {prim.name!r} has no TANGENT; generating MikkTSpace "
                           "tangents (pipeline.tangents)", ViewerWarning, stacklevel=3)
@@ -241,8 +241,8 @@ def asset_scene(folder, albedo=None, height_scale=None):
     height_scale : float, optional
         Override of ``parallax.height_scale_uv``.
     """
-    from pipeline.gltf import read_glb
-    from pipeline.manifest import asset_file, load_manifest
+    from pipeline.asset.gltf import read_glb
+    from pipeline.asset.manifest import asset_file, load_manifest
 
     manifest = load_manifest(folder)
     mesh_path = asset_file(manifest, "mesh") if "mesh" in manifest.get("files", {}) else \
@@ -256,7 +256,7 @@ def asset_scene(folder, albedo=None, height_scale=None):
     normal = read_normal(asset_file(manifest, "normal"))
     depth, _ = read_grey(asset_file(manifest, "depth"), "depth")
     if depth.shape != normal.shape[:2]:
-        from .maps import resample
+        from viewer.maps import resample
 
         warnings.warn(f"{folder}: depth {depth.shape[1]}x{depth.shape[0]} and normal "
                       f"{normal.shape[1]}x{normal.shape[0]} differ; depth resampled", ViewerWarning, stacklevel=2)
@@ -269,7 +269,7 @@ def asset_scene(folder, albedo=None, height_scale=None):
         albedo_px, sources["albedo"] = _decode_embedded(base), "glb baseColorTexture" if base else "constant"
     cone = None
     if "cone" in manifest.get("files", {}):
-        from pipeline.cone import read_cone_png
+        from pipeline.geometry.cone import read_cone_png
 
         cone_path = asset_file(manifest, "cone")
         if not os.path.isfile(cone_path):
@@ -297,7 +297,7 @@ def _decode_embedded(data, reader=None):
     there are no bytes and no reader default applies."""
     import tempfile
 
-    from .maps import DEFAULT_ALBEDO, srgb_to_linear
+    from viewer.maps import DEFAULT_ALBEDO, srgb_to_linear
 
     reader = reader or read_albedo
     if data is None:
@@ -317,8 +317,8 @@ def glb_scene(path, albedo=None, height_scale=None):
     depth map the viewer can read, so every parallax technique shows plain normal mapping (a
     :class:`ViewerWarning` says so); green is taken as 'gl', as glTF defines it.
     """
-    from pipeline.gltf import read_glb
-    from pipeline.manifest import MANIFEST_NAME
+    from pipeline.asset.gltf import read_glb
+    from pipeline.asset.manifest import MANIFEST_NAME
 
     folder = os.path.dirname(os.path.abspath(path))
     if os.path.isfile(os.path.join(folder, MANIFEST_NAME)):

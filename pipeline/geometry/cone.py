@@ -110,7 +110,7 @@ import math
 
 import numpy as np
 
-from .imageio import read_image, write_png
+from pipeline.asset.images import read_image, write_png
 
 #: the largest ratio the 16-bit sqrt encoding stores (UV units per unit depth)
 CONE_RATIO_MAX = 1.0

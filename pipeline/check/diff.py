@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .check import MANIFEST, Asset, CheckResult, NotRun, check_manifest
-from .check_config import DiffConfig
-from .errors import UserError
+from pipeline.check.checks import MANIFEST, Asset, CheckResult, NotRun, check_manifest
+from pipeline.check.config import DiffConfig
+from pipeline.errors import UserError
 
 
 @dataclass(frozen=True)

@@ -24,15 +24,15 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from . import maps
-from .config import BakeConfig
-from .conventions import MAP_FILES, SCHEMA, SCHEMA_VERSION, conventions
-from .errors import UserError
-from .meshio import load_mesh, smooth_normals
-from .padding import nearest_source, pad
-from .raster import rasterize
-from . import rays
-from .rays import RayScene, packet_lanes
+from pipeline.geometry import maps
+from pipeline.bake.config import BakeConfig
+from pipeline.conventions import MAP_FILES, SCHEMA, SCHEMA_VERSION, conventions
+from pipeline.errors import UserError
+from pipeline.bake.meshio import load_mesh, smooth_normals
+from pipeline.geometry.padding import nearest_source, pad
+from pipeline.geometry.raster import rasterize
+from pipeline.bake import rays
+from pipeline.bake.rays import RayScene, packet_lanes
 
 
 class _Stages:
@@ -122,7 +122,7 @@ class LowPoly:
 
 def prepare_low(cfg, high, stage, log):
     """Load or decimate the low-poly, give it normals, UVs and MikkTSpace tangents."""
-    from .unwrap import unwrap, uv_valid
+    from pipeline.bake.unwrap import unwrap, uv_valid
 
     info = {}
     with stage("load"):
@@ -134,7 +134,7 @@ def prepare_low(cfg, high, stage, log):
             log(f"low-poly  {low.path}: {len(positions)} vertices, {len(faces)} faces")
     if not cfg.low:
         with stage("lowpoly"):
-            from .lowpoly import decimate
+            from pipeline.bake.lowpoly import decimate
 
             positions, faces = decimate(high.positions, high.faces, cfg.target_faces)
             normals = uvs = None
@@ -165,7 +165,7 @@ def prepare_low(cfg, high, stage, log):
             info.update(uv_source="file", charts=None, atlas_utilization=None)
     # charts and utilisation are measured on the atlas itself for every UV source
     with stage("tangents"):
-        from .tangents import generate_tangents  # imports scipy.sparse: timed here
+        from pipeline.geometry.tangents import generate_tangents  # imports scipy.sparse: timed here
 
         tm = generate_tangents(positions, normals, uvs, faces)
     info.update(vertices=int(len(tm.positions)), faces=int(len(tm.faces)),
@@ -180,7 +180,7 @@ def _chart_stats(uvs, faces, mask):
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    from .meshio import weld_positions
+    from pipeline.bake.meshio import weld_positions
 
     m = len(faces)
     # faces sharing a UV position are in one chart (vertices may be split for other reasons)
@@ -449,7 +449,7 @@ class _TexelGrid:
     """
 
     def __init__(self, H, W, normal_y):
-        from .imageio import quantize
+        from pipeline.asset.images import quantize
 
         self.W, self.normal_y = W, normal_y
         self.height = np.zeros((H, W), dtype=np.float32)
@@ -461,7 +461,7 @@ class _TexelGrid:
 
     def store(self, t0, t1, texel, face, samples, ss):
         """Reduce one tile's samples (texel = flat texel index of each) to its texels."""
-        from .imageio import quantize
+        from pipeline.asset.images import quantize
 
         h, hit, tn = samples
         base = t0 * self.W
@@ -501,7 +501,7 @@ def _post_process(height, face, filled, low, h_min, h_max, depth_zero, normal_y)
     derived : (H, W, 3) uint16
         Encoded, quantized normals derived from the height ((0, 0, 1) beyond the padding).
     """
-    from .imageio import quantize
+    from pipeline.asset.images import quantize
 
     H, W = height.shape
     su_f, sv_f = maps.face_uv_scale(low.positions, low.uvs, low.faces)
@@ -574,8 +574,8 @@ def _write_maps(folder, images, res):
     """
     from concurrent.futures import ThreadPoolExecutor
 
-    from . import imageio
-    from .meshio import file_sha256
+    from pipeline.asset import images as imageio
+    from pipeline.bake.meshio import file_sha256
 
     normal, depth = images["normal"], images["depth"]
     mask, misses = images["mask"], images["misses"]
@@ -608,8 +608,8 @@ def _write_maps(folder, images, res):
 
 def _write_cone(folder, depth_u16, res, files, stage):
     """Bake the relaxed cone map of the written depth map into ``cone.png``; its manifest block."""
-    from . import cone as cone_mod
-    from .meshio import file_sha256
+    from pipeline.geometry import cone as cone_mod
+    from pipeline.bake.meshio import file_sha256
 
     t0 = time.perf_counter()
     depth = depth_u16.astype(np.float32) / np.float32(65535.0)  # exactly what a shader samples
@@ -629,9 +629,9 @@ def _write_cone(folder, depth_u16, res, files, stage):
 
 def _export(cfg, high, low, cage, images, h_min, h_max, uvpu, depth_zero, stats, stage, t_start):
     t_export = time.perf_counter()
-    from .gltf import write_glb
-    from .manifest import tool_versions, write_manifest
-    from .meshio import file_sha256
+    from pipeline.asset.gltf import write_glb
+    from pipeline.asset.manifest import tool_versions, write_manifest
+    from pipeline.bake.meshio import file_sha256
 
     name = cfg.name or os.path.splitext(os.path.basename(cfg.high))[0]
     out = os.path.abspath(cfg.out)

@@ -20,7 +20,7 @@ from typing import Optional
 
 import numpy as np
 
-from .errors import UserError
+from pipeline.errors import UserError
 
 SUPPORTED = (".obj", ".ply", ".stl", ".off", ".gltf", ".glb")
 

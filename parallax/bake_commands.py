@@ -2,8 +2,8 @@
 
 import os
 
-from .config import BakeConfig
-from .errors import UserError
+from pipeline.bake.config import BakeConfig
+from pipeline.errors import UserError
 
 
 def register(sub):
@@ -78,7 +78,7 @@ def print_outputs(manifest, quiet=False):
 
 
 def run_bake(args):
-    from .bake import bake
+    from pipeline.bake.bake import bake
 
     manifest = bake(config_from_args(args))
     print_outputs(manifest, args.quiet)
@@ -86,8 +86,8 @@ def run_bake(args):
 
 
 def run_demo(args):
-    from .bake import bake
-    from .samples import ensure_sample_assets
+    from pipeline.bake.bake import bake
+    from pipeline.bake.samples import ensure_sample_assets
 
     high, low = ensure_sample_assets()
     out = os.path.abspath(args.out)

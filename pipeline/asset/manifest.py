@@ -8,8 +8,8 @@ import os
 import platform
 import tempfile
 
-from .conventions import SCHEMA, SCHEMA_VERSION
-from .errors import UserError
+from pipeline.conventions import SCHEMA, SCHEMA_VERSION
+from pipeline.errors import UserError
 
 MANIFEST_NAME = "asset.json"
 
@@ -18,7 +18,7 @@ def tool_versions():
     """Versions of this tool and the libraries that shape its output."""
     from importlib import metadata
 
-    from . import __version__
+    from pipeline import __version__
 
     out = {"parallax": __version__, "python": platform.python_version()}
     for dist in ("numpy", "scipy", "trimesh", "embreex", "xatlas", "pymeshlab", "openimageio",

@@ -10,8 +10,8 @@ import warnings
 
 from pipeline.errors import UserError
 
-from .settings import DEBUG_VIEWS, PROBES, RenderSettings
-from .techniques import TECHNIQUE_NAMES
+from viewer.settings import DEBUG_VIEWS, PROBES, RenderSettings
+from viewer.techniques import TECHNIQUE_NAMES
 
 SOURCE_EPILOG = ("SOURCE: a baked asset folder (asset.json). Without SOURCE, a texture set on the "
                  "6-vertex plane: --albedo A --normal N and --depth D (white = deep) or --height H "
@@ -155,7 +155,7 @@ def settings_from_args(args):
 
 def scene_from_args(args):
     """The Scene that SOURCE / the texture-set flags name."""
-    from .scene import load_scene
+    from viewer.scene import load_scene
 
     return load_scene(args.source, albedo=args.albedo, normal=args.normal, depth=args.depth, height=args.height,
                       normal_y=args.normal_y, height_scale=args.height_scale, tiles=args.tiles)
@@ -187,8 +187,8 @@ def render_image(scene, technique, size, angle, azimuth=0.0, settings=None, ctx=
     UserError
         When the surface is out of view or the frame is black (never write a black image silently).
     """
-    from .context import standalone_context
-    from .renderer import Renderer, render_offscreen
+    from viewer.context import standalone_context
+    from viewer.renderer import Renderer, render_offscreen
 
     if not (8 <= size <= 8192):
         raise UserError(f"--size {size} is out of range: use 8 .. 8192 pixels")
@@ -213,7 +213,7 @@ def render_image(scene, technique, size, angle, azimuth=0.0, settings=None, ctx=
 
 
 def run_render(args):
-    from pipeline.imageio import write_png
+    from pipeline.asset.images import write_png
 
     with _PrintedWarnings():
         scene = scene_from_args(args)
@@ -242,8 +242,8 @@ def parse_angles(text):
 
 
 def run_compare(args):
-    from .compare import compare
-    from .techniques import technique_names
+    from viewer.compare import compare
+    from viewer.techniques import technique_names
 
     with _PrintedWarnings():
         scene = scene_from_args(args)
@@ -261,7 +261,7 @@ def run_compare(args):
 
 
 def run_view(args):
-    from .app import run_viewer
+    from viewer.app import run_viewer
 
     try:
         w, h = (int(v) for v in args.size.lower().split("x"))

@@ -6,7 +6,7 @@ run (bad arguments or config, missing folder, a check crashed).
 
 import sys
 
-from .errors import UserError
+from pipeline.errors import UserError
 
 EPILOG_CHECK = """thresholds: defaults, overridden by [tool.parallax.check] in the nearest pyproject.toml
 or by --config FILE, then by --set NAME=VALUE. See docs/CHECKS.md.
@@ -56,7 +56,7 @@ def _common(p):
 
 
 def _emit(reports, args, tool, config, source):
-    from .check_report import print_table, write_json, write_junit
+    from pipeline.check.report import print_table, write_json, write_junit
     to_stdout = "-" in (args.json, args.junit)
     if not args.quiet and not to_stdout:
         print_table(reports, title=tool, verbose=args.verbose)
@@ -72,9 +72,9 @@ def run_check_command(args):
     """``parallax check``: returns the exit code."""
     from pathlib import Path
 
-    from .check import check_asset
-    from .check_config import apply_overrides, load_check_config
-    from .check_report import overall_exit_code
+    from pipeline.check.checks import check_asset
+    from pipeline.check.config import apply_overrides, load_check_config
+    from pipeline.check.report import overall_exit_code
 
     config, source = load_check_config(args.config)
     config = apply_overrides(config, args.overrides)
@@ -100,8 +100,8 @@ def run_check_command(args):
 
 def run_diff_command(args):
     """``parallax diff``: returns the exit code."""
-    from .check_config import apply_overrides, load_diff_config
-    from .diff import diff_assets
+    from pipeline.check.config import apply_overrides, load_diff_config
+    from pipeline.check.diff import diff_assets
 
     config, source = load_diff_config(args.config)
     config = apply_overrides(config, args.overrides)

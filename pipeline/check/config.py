@@ -21,7 +21,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import UserError
+from pipeline.errors import UserError
 
 QUANTUM_16 = 1.0 / 65535.0  # one step of a 16-bit channel in [0, 1]
 

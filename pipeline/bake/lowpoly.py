@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from .errors import UserError
+from pipeline.errors import UserError
 
 
 def decimate(positions, faces, target_faces):

@@ -9,13 +9,13 @@ import argparse
 import importlib
 import sys
 
-from . import __version__
-from .errors import UserError
+from pipeline import __version__
+from pipeline.errors import UserError
 
 COMMAND_MODULES = (
-    "pipeline.bake_cli",   # bake, demo
-    "viewer.cli",          # view, render, compare
-    "pipeline.check_cli",  # check, diff
+    "parallax.bake_commands",   # bake, demo
+    "parallax.view_commands",          # view, render, compare
+    "parallax.check_commands",  # check, diff
 )
 
 

@@ -23,7 +23,7 @@ from typing import Optional
 
 import numpy as np
 
-from .errors import UserError
+from pipeline.errors import UserError
 
 GLB_MAGIC = 0x46546C67          # b"glTF"
 GLB_VERSION = 2

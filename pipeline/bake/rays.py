@@ -26,7 +26,7 @@ from itertools import repeat
 
 import numpy as np
 
-from .errors import UserError
+from pipeline.errors import UserError
 
 BATCH = 1 << 16  # rays per work item: bounds the packet buffer (1344 B / 16 rays), feeds every thread
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from .errors import UserError
+from pipeline.errors import UserError
 
 
 def uv_valid(uvs, faces, tol=1e-4):

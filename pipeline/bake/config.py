@@ -4,8 +4,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Optional
 
-from .conventions import NORMAL_Y
-from .errors import UserError
+from pipeline.conventions import NORMAL_Y
+from pipeline.errors import UserError
 
 MAX_RESOLUTION = 16384
 

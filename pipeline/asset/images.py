@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import UserError
+from pipeline.errors import UserError
 
 
 @dataclass(frozen=True)

@@ -91,7 +91,7 @@ def report_document(reports, tool="parallax check", config=None, config_source=N
     -------
     dict
     """
-    from . import __version__
+    from pipeline import __version__
     doc = {"tool": tool, "version": __version__, "summary": summary(reports),
            "exit_code": overall_exit_code(reports)}
     if config is not None:
@@ -164,7 +164,7 @@ def write_junit(reports, path, tool="parallax check"):
 
 
 def _write_text(path, text):
-    from .errors import UserError
+    from pipeline.errors import UserError
     folder = os.path.dirname(os.path.abspath(path))
     try:
         os.makedirs(folder, exist_ok=True)

@@ -28,10 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .check_config import QUANTUM_16, CheckConfig
-from .meshio import file_sha256
-from .conventions import MAP_FILES, NORMAL_Y, SCHEMA, SCHEMA_VERSION
-from .errors import UserError
+from pipeline.check.config import QUANTUM_16, CheckConfig
+from pipeline.bake.meshio import file_sha256
+from pipeline.conventions import MAP_FILES, NORMAL_Y, SCHEMA, SCHEMA_VERSION
+from pipeline.errors import UserError
 
 KNOWN_VERSIONS = (SCHEMA_VERSION,)
 MANIFEST = "asset.json"
@@ -252,7 +252,7 @@ class Asset:
         if key in self.broken:
             raise NotRun(f"{self.file_name(key)} is unusable: {self.broken[key]}")
         if key not in self._maps:
-            from .imageio import read_image
+            from pipeline.asset.images import read_image
             name = self.file_name(key)
             try:
                 pixels = read_image(self.file_path(key))
@@ -733,7 +733,7 @@ def check_files(asset, config):
 def check_formats(asset, config):
     """Every map's header: width x height = the manifest's resolution; channels, bit depth and format
     as ASSET_FORMAT.md prescribes and as its ``files`` entry records."""
-    from .imageio import image_info
+    from pipeline.asset.images import image_info
     manifest = asset.need_manifest()
     w, h = asset.resolution
     results = []
@@ -1018,9 +1018,9 @@ def surface_normals(asset, height, valid):
     interior : (H, W) bool
         Texels covered by the rasterised mesh with all 4 neighbours valid and covered too.
     """
-    from . import maps
-    from .gltf import read_glb
-    from .raster import rasterize
+    from pipeline.geometry import maps
+    from pipeline.asset.gltf import read_glb
+    from pipeline.geometry.raster import rasterize
 
     prims = read_glb(asset.file_path("mesh"))
     w_, h_ = asset.resolution
@@ -1513,8 +1513,8 @@ def check_glb_tangents_regenerated(asset, config):
     positions, normals, UVs and faces: same handedness w, angle <= ``tangent_max_angle_deg``."""
     rel = asset.file_name("mesh")
     try:
-        from .gltf import read_glb
-        from .tangents import generate_tangents
+        from pipeline.asset.gltf import read_glb
+        from pipeline.geometry.tangents import generate_tangents
     except ImportError as exc:
         raise NotRun(f"pipeline.gltf / pipeline.tangents are not available ({exc})") from None
     if asset.glb().problems:
@@ -1633,7 +1633,7 @@ def _depth_texture_index(extras, gltf):
 
 
 def _compare_embedded(asset, glb, tex_index, key):
-    from .imageio import read_image
+    from pipeline.asset.images import read_image
     gltf = glb.gltf
     textures, images, views = gltf.get("textures") or [], gltf.get("images") or [], gltf.get("bufferViews") or []
     if isinstance(tex_index, str):
@@ -1856,7 +1856,7 @@ def check_golden(asset, config, golden, update=False):
     view must reach ``golden_min_ssim``; on failure ``GOLDEN/<asset name>/_diff/<view>.png`` shows
     golden | render | 4 x |difference| side by side. ``update`` writes the renders as new goldens.
     """
-    from .imageio import write_png, read_image
+    from pipeline.asset.images import write_png, read_image
 
     name = asset.need_manifest().get("name") or asset.folder.name
     folder = Path(golden) / name
