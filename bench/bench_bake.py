@@ -41,18 +41,14 @@ STAGES = ("load", "lowpoly", "unwrap", "tangents", "raster", "rays", "shading", 
 
 
 def _cube_case(folder):
-    """The bumpy cube onto its cube scaled 4.16 (as tests/test_bake.py makes it)."""
+    """The bumpy cube onto its cube scaled 4.16 (bench.cases.cube_low, the auto ray window)."""
     sys.path.insert(0, str(REPO))
-    from pipeline.bake.meshio import load_mesh
+    from bench.cases import SHARED_DATA, cube_low, write_obj_low
 
-    shared = REPO.parent / "shared" / "data" / "meshes"
+    shared = SHARED_DATA / "meshes"
     low = Path(folder) / "cube416.obj"
     if not low.exists():
-        cube = load_mesh(shared / "cube.obj")
-        lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in cube.positions * 4.16]
-        lines += [f"vt {u:.9g} {v:.9g}" for u, v in cube.uvs]
-        lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in cube.faces + 1]
-        low.write_text("\n".join(lines) + "\n")
+        write_obj_low(low, cube_low(4.16, shared / "cube.obj"))
     return str(shared / "bumpy-cube.obj"), str(low), []
 
 

@@ -20,18 +20,21 @@ sphere1m
     ``r(u) = 1 + 0.03 * sin(16 u_x) sin(16 u_y) sin(16 u_z)`` onto the same low as ``sphere``.
 """
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
-from pipeline.bake.meshio import file_sha256
-
 from bench import ground_truth
 
+# the mesh types and readers live in bench.meshes (ground_truth reads them too); named here as well
+# because run.py and meshlab_peer.py reach them as cases.<name>
+from bench.meshes import LowMesh, _f32, read_high, read_obj_low, smooth_normals, write_obj_low, write_ply  # noqa: F401
+from pipeline.asset.files import atomic_path, file_sha256
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
+# the third-party data beside the checkout (development and benchmarks only; the tests use tests/data)
 SHARED_DATA = REPO_ROOT.parent / "shared" / "data"
 RESULTS_DIR = REPO_ROOT / "bench" / "results"
 CASES_DIR = RESULTS_DIR / "cases"
@@ -88,156 +91,6 @@ class Case:
         return out
 
 
-@dataclass(frozen=True)
-class LowMesh:
-    """A low-poly with separate index streams, as in OBJ.
-
-    Attributes
-    ----------
-    positions : (nv, 3) float64
-    faces : (nf, 3) int64 — indices into ``positions``, counter-clockwise seen from outside
-    uvs : (nt, 2) float64 — OpenGL origin (v up)
-    uv_faces : (nf, 3) int64 — indices into ``uvs``
-    normals : (nn, 3) float64 — unit smooth normals
-    normal_faces : (nf, 3) int64 — indices into ``normals``
-    """
-
-    positions: np.ndarray
-    faces: np.ndarray
-    uvs: np.ndarray
-    uv_faces: np.ndarray
-    normals: np.ndarray
-    normal_faces: np.ndarray
-
-    @property
-    def corner_uvs(self):
-        """(nf, 3, 2) float64"""
-        return self.uvs[self.uv_faces]
-
-    @property
-    def corner_positions(self):
-        """(nf, 3, 3) float64"""
-        return self.positions[self.faces]
-
-    @property
-    def corner_normals(self):
-        """(nf, 3, 3) float64"""
-        return self.normals[self.normal_faces]
-
-
-# --------------------------------------------------------------------------------------------- io
-
-def _f32(a):
-    return np.asarray(a, dtype=np.float32).astype(np.float64)
-
-
-def write_obj_low(path, low):
-    """Write ``low`` as an OBJ with ``v``, ``vt``, ``vn`` and ``f p/t/n`` lines (1-based)."""
-    lines = ["# parallax bench low-poly: v, vt (OpenGL origin), vn (smooth, unit)"]
-    lines += ["v %.9g %.9g %.9g" % tuple(p) for p in np.asarray(low.positions, np.float32)]
-    lines += ["vt %.9g %.9g" % tuple(t) for t in np.asarray(low.uvs, np.float32)]
-    lines += ["vn %.9g %.9g %.9g" % tuple(n) for n in np.asarray(low.normals, np.float32)]
-    corners = np.stack([low.faces, low.uv_faces, low.normal_faces], axis=-1) + 1
-    lines += ["f " + " ".join("%d/%d/%d" % tuple(c) for c in face) for face in corners]
-    Path(path).write_text("\n".join(lines) + "\n")
-
-
-def read_obj_low(path):
-    """Read a triangle OBJ with ``v``, ``vt`` and (optionally) ``vn`` into a :class:`LowMesh`.
-
-    Faces without normals get angle-weighted smooth normals per position.
-    """
-    positions, uvs, normals, corners = [], [], [], []
-    for line in Path(path).read_text().splitlines():
-        parts = line.split()
-        if not parts:
-            continue
-        if parts[0] == "v":
-            positions.append([float(x) for x in parts[1:4]])
-        elif parts[0] == "vt":
-            uvs.append([float(x) for x in parts[1:3]])
-        elif parts[0] == "vn":
-            normals.append([float(x) for x in parts[1:4]])
-        elif parts[0] == "f":
-            if len(parts) != 4:
-                raise ValueError(f"{path}: only triangles are supported, got {line!r}")
-            face = []
-            for token in parts[1:]:
-                fields = (token.split("/") + ["", ""])[:3]
-                face.append([int(x) - 1 if x else -1 for x in fields])
-            corners.append(face)
-    corners = np.asarray(corners, dtype=np.int64)
-    if (corners[:, :, 1] < 0).any():
-        raise ValueError(f"{path}: every face corner needs a vt index")
-    positions = np.asarray(positions, dtype=np.float64)
-    faces = corners[:, :, 0]
-    if (corners[:, :, 2] < 0).any():
-        normals = smooth_normals(positions, faces)
-        normal_faces = faces
-    else:
-        normals = np.asarray(normals, dtype=np.float64)
-        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-        normal_faces = corners[:, :, 2]
-    return LowMesh(positions, faces, np.asarray(uvs, dtype=np.float64), corners[:, :, 1],
-                   normals, normal_faces)
-
-
-def write_ply(path, vertices, faces):
-    """Binary little-endian PLY: float32 x, y, z; faces as uchar count + int32 indices."""
-    vertices = np.ascontiguousarray(vertices, dtype="<f4")
-    rows = np.empty(len(faces), dtype=[("n", "u1"), ("i", "<i4", (3,))])
-    rows["n"] = 3
-    rows["i"] = faces
-    header = ("ply\nformat binary_little_endian 1.0\n"
-              f"element vertex {len(vertices)}\nproperty float x\nproperty float y\nproperty float z\n"
-              f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n")
-    with open(path, "wb") as fh:
-        fh.write(header.encode("ascii"))
-        fh.write(vertices.tobytes())
-        fh.write(rows.tobytes())
-
-
-def read_high(path):
-    """Any high-poly the cases use, without merging or reordering.
-
-    Returns
-    -------
-    vertices : (n, 3) float64 — the file's (float32) values
-    faces : (m, 3) int64
-    """
-    import trimesh
-
-    mesh = trimesh.load(str(path), process=False, force="mesh")
-    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
-
-
-# --------------------------------------------------------------------------------------- geometry
-
-def smooth_normals(positions, faces):
-    """Angle-weighted vertex normals.
-
-    Parameters
-    ----------
-    positions : (n, 3) float64
-    faces : (m, 3) int64
-
-    Returns
-    -------
-    (n, 3) float64 — unit length
-    """
-    tri = positions[faces]
-    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    face_n /= np.linalg.norm(face_n, axis=1, keepdims=True)
-    out = np.zeros_like(positions)
-    for k in range(3):
-        a = tri[:, (k + 1) % 3] - tri[:, k]
-        b = tri[:, (k + 2) % 3] - tri[:, k]
-        cos = np.einsum("ij,ij->i", a, b) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
-        angle = np.arccos(np.clip(cos, -1.0, 1.0))
-        np.add.at(out, faces[:, k], face_n * angle[:, None])
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
-
-
 def unwrap(positions, faces):
     """xatlas charts packed for 1024² with 8 texels of padding (deterministic).
 
@@ -290,9 +143,16 @@ def sphere_low(subdivisions=2):
     return LowMesh(positions, faces, _f32(uvs), uv_faces, _f32(normals), faces)
 
 
-def cube_low(scale=4.16):
-    """The shared ``cube.obj`` scaled by ``scale``, its UVs, angle-weighted smooth normals."""
-    cube = read_obj_low(SHARED_DATA / "meshes" / "cube.obj")
+def cube_low(scale=4.16, cube_obj=None):
+    """libigl's ``cube.obj`` scaled by ``scale``, its UVs, angle-weighted smooth normals.
+
+    Parameters
+    ----------
+    scale : float
+    cube_obj : path, optional
+        The unit cube (default ``SHARED_DATA/meshes/cube.obj``).
+    """
+    cube = read_obj_low(cube_obj or SHARED_DATA / "meshes" / "cube.obj")
     positions = _f32(cube.positions * scale)
     normals = smooth_normals(positions, cube.faces)
     return LowMesh(positions, cube.faces, _f32(cube.uvs), cube.uv_faces, _f32(normals), cube.faces)
@@ -305,7 +165,7 @@ SPHERE1M_BUMP = Bump(amplitude=0.03, frequency=16.0, subdivisions=8)
 CASE_NAMES = ("sphere", "bumpy_cube", "sphere1m")
 
 
-def build_case(name, folder=None, force=False):
+def build_case(name, folder=None, force=False, data=None):
     """Write a case's files (once) and describe it.
 
     Parameters
@@ -315,6 +175,8 @@ def build_case(name, folder=None, force=False):
         Where the generated meshes go (default ``bench/results/cases``).
     force : bool
         Regenerate even when the files exist.
+    data : path, optional
+        Folder holding ``meshes/bumpy-cube.obj`` and ``meshes/cube.obj`` (default ``SHARED_DATA``).
 
     Returns
     -------
@@ -333,18 +195,18 @@ def build_case(name, folder=None, force=False):
         # heights lie in about [-0.05, 0.07]: bumps +-amplitude plus the flat faces' sagitta (0.015)
         return Case(name, high, low, front=0.15, back=0.15, bump=bump)
     if name == "bumpy_cube":
-        high = SHARED_DATA / "meshes" / "bumpy-cube.obj"
+        meshes = Path(data or SHARED_DATA) / "meshes"
+        high = meshes / "bumpy-cube.obj"
         if not high.exists():
             raise FileNotFoundError(f"{high}: the shared data set is missing")
         low = folder / "bumpy_cube_low.obj"
         if force or not low.exists():
-            _atomic(low, lambda p: write_obj_low(p, cube_low(4.16)))
+            _atomic(low, lambda p: write_obj_low(p, cube_low(4.16, meshes / "cube.obj")))
         # base level just outside the low (2.082 vs 2.08), bump peaks at 4.34: heights up to ~2.3
         return Case(name, high, low, front=2.5, back=0.25)
     raise ValueError(f"unknown case {name!r}: use one of {', '.join(CASE_NAMES)}")
 
 
 def _atomic(path, write):
-    tmp = Path(str(path) + ".tmp" + path.suffix)
-    write(tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        write(Path(tmp))

@@ -18,6 +18,7 @@ from typing import Optional
 import numpy as np
 
 from bench import texels as texels_mod
+from bench.meshes import read_high, read_obj_low, smooth_normals
 
 _RAY_CHUNK = 1 << 21
 
@@ -229,7 +230,7 @@ class TexelTruth:
 
 
 def low_samples(low, points_faces, bary):
-    """Position and unit smooth normal on a :class:`bench.cases.LowMesh` at barycentric samples.
+    """Position and unit smooth normal on a :class:`bench.meshes.LowMesh` at barycentric samples.
 
     Returns
     -------
@@ -257,8 +258,6 @@ def rays_truth(high_vertices, high_faces, P, N, front, back, bump=None, high_nor
     -------
     dict with ``h_mesh``, ``h_nearest``, ``n_mesh`` and (with ``bump``) ``h_analytic``, ``n_analytic``
     """
-    from bench.cases import smooth_normals
-
     t, face, bary = cast_first_hit(high_vertices, high_faces, P + front * N, -N, front + back)
     h_mesh = front - t
     t_out, _, _ = cast_first_hit(high_vertices, high_faces, P, N, front)
@@ -298,8 +297,6 @@ def texel_truth(case, resolution, low=None, high=None, high_normals=None, chunk=
     -------
     TexelTruth
     """
-    from bench.cases import read_high, read_obj_low, smooth_normals
-
     low = read_obj_low(case.low) if low is None else low
     high_v, high_f = read_high(case.high) if high is None else high
     if high_normals is None:

@@ -4,6 +4,7 @@ Exit codes: 0 every check passed, 1 a check failed (or a diff is over tolerance)
 run (bad arguments or config, missing folder, a check crashed).
 """
 
+import argparse
 import sys
 
 from pipeline.errors import UserError
@@ -17,10 +18,8 @@ or by --config FILE, then by --set NAME=VALUE. See docs/CHECKS.md.
 exit status: 0 within tolerance, 1 over tolerance, 2 could not run."""
 
 
-def register(subparsers):
-    """Add the ``check`` and ``diff`` subcommands."""
-    import argparse
-
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``check`` and ``diff`` subcommands to ``subparsers``."""
     p = subparsers.add_parser("check", help="check baked asset folders (for CI)", epilog=EPILOG_CHECK,
                               formatter_class=argparse.RawDescriptionHelpFormatter,
                               description="Validate baked asset folders: manifest, hashes, formats, maps, "
@@ -68,13 +67,24 @@ def _emit(reports, args, tool, config, source):
         write_junit(reports, args.junit, tool=tool)
 
 
-def run_check_command(args):
-    """``parallax check``: returns the exit code."""
+def run_check_command(args: argparse.Namespace) -> int:
+    """``parallax check``: every check on every folder, plus the golden renders with ``--golden``.
+
+    Returns
+    -------
+    int
+        0 all passed, 1 a check failed (or warned, with ``--strict``), 2 a check could not run.
+
+    Raises
+    ------
+    UserError
+        A folder is missing, ``--update-golden`` without ``--golden``, or a bad configuration.
+    """
     from pathlib import Path
 
-    from pipeline.check.checks import check_asset
     from pipeline.check.config import apply_overrides, load_check_config
     from pipeline.check.report import overall_exit_code
+    from pipeline.check.runner import check_asset
 
     config, source = load_check_config(args.config)
     config = apply_overrides(config, args.overrides)
@@ -86,8 +96,14 @@ def run_check_command(args):
             raise UserError("asset folder not found" if not path.exists() else "is not a folder", folder)
     if args.golden and not args.update_golden and not Path(args.golden).is_dir():
         raise UserError("golden folder not found (create it with --update-golden)", args.golden)
-    reports = [check_asset(folder, config, golden=args.golden, update_golden=args.update_golden)
-               for folder in args.assets]
+    extra = ()
+    if args.golden:
+        import functools
+
+        from viewer.golden import check_golden
+
+        extra = (functools.partial(check_golden, golden=args.golden, update=args.update_golden),)
+    reports = [check_asset(folder, config, extra=extra) for folder in args.assets]
     _emit(reports, args, "parallax check", config, source)
     code = overall_exit_code(reports, strict=args.strict)
     if code and args.quiet:
@@ -98,8 +114,19 @@ def run_check_command(args):
     return code
 
 
-def run_diff_command(args):
-    """``parallax diff``: returns the exit code."""
+def run_diff_command(args: argparse.Namespace) -> int:
+    """``parallax diff``: compare two bakes map by map.
+
+    Returns
+    -------
+    int
+        0 within tolerance, 1 over tolerance.
+
+    Raises
+    ------
+    UserError
+        A folder or its manifest or a map is unusable (exit 2).
+    """
     from pipeline.check.config import apply_overrides, load_diff_config
     from pipeline.check.diff import diff_assets
 

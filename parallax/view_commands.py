@@ -4,16 +4,19 @@ SOURCE is a baked asset folder (with ``asset.json``); without it the texture-set
 (``--albedo/--normal/--depth|--height``, each ``FILE`` or ``FILE:r|g|b|a``) go on the plane.
 """
 
+import math
 import os
 import sys
 import warnings
 
 from pipeline.errors import UserError
+from viewer.settings import RenderSettings, flag_fields
+from viewer.techniques import HIGH, TECHNIQUE_NAMES
 
-from viewer.settings import DEBUG_VIEWS, PROBES, RenderSettings
-from viewer.techniques import TECHNIQUE_NAMES
-
-SOURCE_EPILOG = ("SOURCE: a baked asset folder (asset.json). Without SOURCE, a texture set on the "
+SOURCE_EPILOG = ("SOURCE: a baked asset folder (asset.json), or a .glb / .gltf file on its own (ours, even after "
+                 "glTF tools, keeps its depth in the normal texture's alpha and renders every technique; any other "
+                 "GLB with a normal map falls back to normal mapping for the parallax techniques, with a warning). "
+                 "Without SOURCE, a texture set on the "
                  "6-vertex plane: --albedo A --normal N and --depth D (white = deep) or --height H "
                  "(white = high); FILE:r|g|b|a picks one channel, e.g. --normal pack.png --height pack.png:a. "
                  "Maps of different sizes: a warning, and the depth map is resampled to the normal map's size.")
@@ -29,8 +32,10 @@ def register(sub):
     _source_arguments(view)
     view.add_argument("--technique", default="pom", choices=TECHNIQUE_NAMES, help="start technique (default pom)")
     view.add_argument("--size", default="1100x800", help="window size WxH (default 1100x800)")
-    view.add_argument("--window", default="pyglet",
-                      help="moderngl-window backend: pyglet (default), glfw, sdl2, pyside2, tk, headless")
+    _high_argument(view, "H toggles between the technique and the high-poly mesh itself")
+    view.add_argument("--window", default="pyglet", choices=WINDOWS,
+                      help="moderngl-window backend: pyglet (default), glfw, sdl2, pyside2, pyqt5, tk "
+                           "(for no display, use render or compare)")
     _settings_arguments(view)
     view.set_defaults(func=run_view)
 
@@ -39,7 +44,9 @@ def register(sub):
                                         "degrees from the surface normal, looking at its centre, with a fixed "
                                         "light; headless through EGL.", epilog=SOURCE_EPILOG)
     _source_arguments(render)
-    render.add_argument("--technique", default="pom", choices=TECHNIQUE_NAMES, help="default pom")
+    render.add_argument("--technique", default="pom", choices=TECHNIQUE_NAMES + (HIGH.name,),
+                        help="default pom; 'high' draws the --high mesh itself")
+    _high_argument(render, "drawn by --technique high")
     render.add_argument("--size", type=int, default=512, help="image width = height in pixels (default 512)")
     render.add_argument("--angle", type=float, default=45.0,
                         help="camera polar angle from the surface normal, degrees (default 45)")
@@ -68,12 +75,28 @@ def register(sub):
     comp.add_argument("--frames", type=int, default=3, help="timed frames per image (0 = no timing; default 3)")
     comp.add_argument("--grid", type=int, default=512, help="quads per side of the displaced plane (default 512)")
     comp.add_argument("--quiet", action="store_true", help="no table on stdout")
+    _high_argument(comp, "the reference instead of displaced (default: the asset's stored reference mesh, "
+                         "else displaced)")
     _settings_arguments(comp, debug=False)
     comp.set_defaults(func=run_compare)
 
 
+def _high_argument(p, what):
+    p.add_argument("--high", metavar="HIGH",
+                   help=f"the high-poly mesh the asset was baked from (checked against the manifest's sha256): {what}")
+
+
+def load_high_arg(args, scene):
+    """The --high mesh (a HighReference) checked against the scene's manifest, or None."""
+    if getattr(args, "high", None) is None:
+        return None
+    from viewer.highpoly import load_high
+
+    return load_high(args.high, scene.manifest)
+
+
 def _source_arguments(p):
-    p.add_argument("source", nargs="?", help="baked asset folder (omit for a texture set on the plane)")
+    p.add_argument("source", nargs="?", help="baked asset folder or .glb file (omit for a texture set on the plane)")
     p.add_argument("--albedo", help="colour texture (sRGB)")
     p.add_argument("--normal", help="tangent-space normal map (linear RGB)")
     grey = p.add_mutually_exclusive_group()
@@ -82,75 +105,38 @@ def _source_arguments(p):
     p.add_argument("--normal-y", choices=("gl", "dx"),
                    help="normal map green: gl = +Y up (default for texture sets), dx = flipped; "
                         "for an asset the manifest's value unless given")
-    p.add_argument("--height-scale", type=float,
-                   help="depth range in UV units (default: the manifest's, or 0.05 on the plane)")
     p.add_argument("--tiles", type=int, default=1,
                    help="texture set only: repeats of the texture per side of the plane (default 1); "
                         "more shows it smaller, at higher mip levels (the LOD fade's case)")
 
 
 def _settings_arguments(p, debug=True):
-    d = RenderSettings()
-    p.add_argument("--min-layers", type=int, default=d.min_layers, help=f"default {d.min_layers}")
-    p.add_argument("--max-layers", type=int, default=d.max_layers, help=f"default {d.max_layers}")
-    p.add_argument("--refine-steps", type=int, default=d.refine_steps,
-                   help=f"relief binary-search steps (default {d.refine_steps})")
-    clip = p.add_mutually_exclusive_group()
-    clip.add_argument("--discard", dest="discard_outside", action="store_true", default=None,
-                      help="discard fragments whose shifted uv leaves [0, 1] (default on for planes)")
-    clip.add_argument("--no-discard", dest="discard_outside", action="store_false")
-    p.add_argument("--no-normal-map", action="store_true", help="shade with the polygon normal")
-    p.add_argument("--light-angle", type=float, default=d.light_polar_deg,
-                   help=f"light polar angle from the normal, degrees (default {d.light_polar_deg:g})")
-    p.add_argument("--light-azimuth", type=float, default=d.light_azimuth_deg,
-                   help=f"light azimuth, degrees; 0 = from the texture's top edge (default {d.light_azimuth_deg:g})")
-    p.add_argument("--search-anisotropy", type=float, default=d.search_anisotropy,
-                   help="depth mip level in the search: 1 = from the pixel footprint's short axis (default), "
-                        "large = isotropic (blurs at grazing angles)")
-    p.add_argument("--anisotropy", type=float, default=d.anisotropy,
-                   help="anisotropic filtering of albedo and normal maps (default 1 = off)")
-    p.add_argument("--cone-steps", type=int, default=d.cone_steps,
-                   help=f"cone: most relaxed cone steps (default {d.cone_steps}; it stops once converged)")
-    p.add_argument("--cone-refine-steps", type=int, default=d.cone_refine_steps,
-                   help=f"cone: most refinement steps after the crossing (default {d.cone_refine_steps})")
-    p.add_argument("--cone-tolerance", type=float, default=d.cone_tolerance,
-                   help=f"cone: texels of uv within which a hit counts as found (default {d.cone_tolerance:g})")
-    p.add_argument("--cone-skip", type=float, default=d.cone_skip,
-                   help=f"cone: texels a secant step may go beyond the cone (default {d.cone_skip:g}; 0 = off)")
-    p.add_argument("--shadows", action="store_true",
-                   help="soft self-shadows through the height field (parallax techniques)")
-    p.add_argument("--shadow-strength", type=float, default=d.shadow_strength,
-                   help=f"fraction of the direct light a full shadow removes (default {d.shadow_strength:g})")
-    p.add_argument("--shadow-samples", type=int, default=d.shadow_samples,
-                   help=f"height-field reads per shadow ray (default {d.shadow_samples})")
-    p.add_argument("--shadow-softness", type=float, default=d.shadow_softness_deg,
-                   help=f"light's angular radius in degrees: penumbra width (default {d.shadow_softness_deg:g}; 0 = hard)")
-    p.add_argument("--lod-fade", action="store_true",
-                   help="fade the parallax into normal mapping as the mip level rises")
-    p.add_argument("--lod-fade-start", type=float, default=d.lod_fade_start,
-                   help=f"mip level where the fade starts (default {d.lod_fade_start:g})")
-    p.add_argument("--lod-fade-end", type=float, default=d.lod_fade_end,
-                   help=f"mip level where the parallax is gone (default {d.lod_fade_end:g})")
-    p.add_argument("--depth-offset", action="store_true",
-                   help="pixel depth offset: write the parallax hit's depth (gl_FragDepth)")
-    p.add_argument("--probe", choices=PROBES,
-                   help="draw an object pushed into the surface (shows where geometry meets the relief)")
-    if debug:
-        p.add_argument("--debug-view", default="shaded", choices=DEBUG_VIEWS, help="default shaded")
+    """One flag per :class:`RenderSettings` field that has one, generated from the field's metadata."""
+    for f in flag_fields(debug):
+        meta, default = f.metadata, f.default
+        flag, kind = meta["flag"], meta.get("kind", "value")
+        text = meta.get("help")
+        text = text.format(default=default) if text else None
+        if kind == "either":  # --flag / --no-flag, unset = None (the scene decides)
+            group = p.add_mutually_exclusive_group()
+            group.add_argument(flag, dest=f.name, action="store_true", default=None, help=text)
+            group.add_argument("--no-" + flag[2:], dest=f.name, action="store_false")
+        elif kind in ("on", "off"):  # the flag sets True / False; the field's default otherwise
+            p.add_argument(flag, dest=f.name, action="store_const", const=kind == "on", default=default, help=text)
+        else:
+            value_type = type(default) if default is not None else _optional_type(f)
+            p.add_argument(flag, dest=f.name, type=None if meta.get("choices") else value_type, default=default,
+                           choices=meta.get("choices"), help=text)
+
+
+def _optional_type(f):
+    """``float`` for a ``float | None`` field, ``str`` for ``str | None``."""
+    return next(t for t in getattr(f.type, "__args__", (f.type,)) if t is not type(None))
 
 
 def settings_from_args(args):
-    """RenderSettings from parsed arguments."""
-    return RenderSettings(
-        height_scale=args.height_scale, min_layers=args.min_layers, max_layers=args.max_layers,
-        refine_steps=args.refine_steps, discard_outside=args.discard_outside,
-        normal_mapping=not args.no_normal_map, debug_view=getattr(args, "debug_view", "shaded"),
-        light_polar_deg=args.light_angle, light_azimuth_deg=args.light_azimuth, search_anisotropy=args.search_anisotropy,
-        anisotropy=args.anisotropy, cone_steps=args.cone_steps, cone_refine_steps=args.cone_refine_steps,
-        cone_tolerance=args.cone_tolerance, cone_skip=args.cone_skip, shadows=args.shadows,
-        shadow_strength=args.shadow_strength, shadow_samples=args.shadow_samples,
-        shadow_softness_deg=args.shadow_softness, lod_fade=args.lod_fade, lod_fade_start=args.lod_fade_start,
-        lod_fade_end=args.lod_fade_end, depth_offset=args.depth_offset, probe=args.probe)
+    """RenderSettings from parsed arguments: every field with a flag (absent flags keep the default)."""
+    return RenderSettings(**{f.name: getattr(args, f.name) for f in flag_fields() if hasattr(args, f.name)})
 
 
 def scene_from_args(args):
@@ -175,8 +161,10 @@ class _PrintedWarnings:
         return self._catch.__exit__(*exc)
 
 
-def render_image(scene, technique, size, angle, azimuth=0.0, settings=None, ctx=None):
+def render_image(scene, technique, size, angle, azimuth=0.0, settings=None, ctx=None, high=None):
     """One headless frame with the guards of ``parallax render``.
+
+    ``high`` (a SurfaceMesh) is the mesh the technique ``high`` draws.
 
     Returns
     -------
@@ -188,7 +176,8 @@ def render_image(scene, technique, size, angle, azimuth=0.0, settings=None, ctx=
         When the surface is out of view or the frame is black (never write a black image silently).
     """
     from viewer.context import standalone_context
-    from viewer.renderer import Renderer, render_offscreen
+    from viewer.offscreen import render_offscreen
+    from viewer.renderer import Renderer
 
     if not (8 <= size <= 8192):
         raise UserError(f"--size {size} is out of range: use 8 .. 8192 pixels")
@@ -196,7 +185,7 @@ def render_image(scene, technique, size, angle, azimuth=0.0, settings=None, ctx=
         raise UserError(f"--angle {angle:g}: a plane is seen from its front only; use -90 < angle < 90")
     own_ctx = ctx is None
     ctx = ctx or standalone_context()
-    renderer = Renderer(ctx, scene)
+    renderer = Renderer(ctx, scene, high=high)
     try:
         result = render_offscreen(renderer, technique, scene.camera(angle, azimuth, fit=True), (size, size), settings)
     finally:
@@ -212,13 +201,79 @@ def render_image(scene, technique, size, angle, azimuth=0.0, settings=None, ctx=
     return result
 
 
+WINDOWS = ("pyglet", "glfw", "sdl2", "pyside2", "pyqt5", "tk")
+# the package each window backend imports, for the install hint
+WINDOW_PACKAGES = {"pyglet": "pyglet", "glfw": "glfw", "sdl2": "pysdl2", "pyside2": "PySide2",
+                   "pyqt5": "PyQt5", "tk": "pyopengltk"}
+POLAR_RANGE = "0 <= angle < 90 (degrees from the surface normal; --azimuth turns the view around it)"
+MAX_GRID = 2048
+
+
+def check_polar(value, flag):
+    """A camera polar angle as ``render`` and ``compare`` both take it: 0 <= angle < 90 degrees."""
+    if not (math.isfinite(value) and 0.0 <= value < 90.0):
+        raise UserError(f"{flag} {value:g} is out of range: use {POLAR_RANGE}")
+    return value
+
+
+def check_int_range(value, flag, lo, hi, unit=""):
+    """``lo <= value <= hi`` or a UserError in the options' common style."""
+    if not (lo <= value <= hi):
+        raise UserError(f"{flag} {value} is out of range: use {lo} .. {hi}{unit}")
+    return value
+
+
+def check_finite(value, flag):
+    if not math.isfinite(value):
+        raise UserError(f"{flag} {value} is not a finite number of degrees")
+    return value
+
+
+def check_output_file(path, flag="--out"):
+    """An image to write: not empty, not a folder, in an existing writable folder."""
+    if not str(path).strip():
+        raise UserError(f"{flag} is empty: give the PNG file to write, e.g. {flag} render.png")
+    if os.path.isdir(path):
+        raise UserError(f"{flag} is a folder: give the PNG file to write inside it, e.g. {flag} "
+                        f"{os.path.join(path, 'render.png')}", path)
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise UserError("output folder does not exist", folder)
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise UserError("output folder is read-only or not writable: choose another " + flag, folder)
+
+
+def check_output_folder(path, flag="--out"):
+    """A folder to write into (created): not empty, not an existing file, not under a file."""
+    if not str(path).strip():
+        raise UserError(f"{flag} is empty: give the folder to write, e.g. {flag} compare_out")
+    path = os.path.abspath(path)
+    if os.path.lexists(path) and not os.path.isdir(path):
+        raise UserError(f"{flag} exists and is not a folder: give a folder path", path)
+    probe = path
+    while not os.path.lexists(probe):
+        probe = os.path.dirname(probe)
+    if not os.path.isdir(probe):
+        raise UserError(f"{flag} lies under {probe!r}, which is a file, not a folder", path)
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise UserError(f"output folder is read-only or not writable: choose another {flag}", probe)
+
+
 def run_render(args):
     from pipeline.asset.images import write_png
 
+    check_polar(args.angle, "--angle")
+    check_finite(args.azimuth, "--azimuth")
+    check_int_range(args.size, "--size", 8, 8192, " pixels")
+    check_output_file(args.out)
     with _PrintedWarnings():
         scene = scene_from_args(args)
         settings = settings_from_args(args)
-        result = render_image(scene, args.technique, args.size, args.angle, args.azimuth, settings)
+        high = load_high_arg(args, scene)
+        if args.technique == HIGH.name and high is None:
+            raise UserError("--technique high draws the high-poly mesh: pass --high HIGH")
+        result = render_image(scene, args.technique, args.size, args.angle, args.azimuth, settings,
+                              high=high.mesh if high is not None else None)
         folder = os.path.dirname(os.path.abspath(args.out))
         if not os.path.isdir(folder):
             raise UserError("output folder does not exist", folder)
@@ -245,17 +300,20 @@ def run_compare(args):
     from viewer.compare import compare
     from viewer.techniques import technique_names
 
+    angles = parse_angles(args.angles)
+    for angle in angles:
+        check_polar(angle, "--angles: angle")
+    check_finite(args.azimuth, "--azimuth")
+    check_int_range(args.size, "--size", 16, 4096, " pixels")
+    check_int_range(args.frames, "--frames", 0, 1000, " timed frames (0 = no timing)")
+    check_int_range(args.grid, "--grid", 1, MAX_GRID, " quads per side")
+    check_output_folder(args.out)
     with _PrintedWarnings():
         scene = scene_from_args(args)
-        angles = parse_angles(args.angles)
-        if scene.is_plane and any(not (-90.0 < a < 90.0) for a in angles):
-            raise UserError("--angles: a plane is seen from its front only; use -90 < angle < 90")
-        if not (16 <= args.size <= 4096):
-            raise UserError(f"--size {args.size} is out of range: use 16 .. 4096")
         settings = settings_from_args(args)
         doc = compare(scene, args.out, angles=angles, size=args.size, techniques=technique_names(args.techniques),
-                      settings=settings, azimuth=args.azimuth, frames=max(args.frames, 0), quiet=args.quiet,
-                      displaced_grid=args.grid)
+                      settings=settings, azimuth=args.azimuth, frames=args.frames, quiet=args.quiet,
+                      displaced_grid=args.grid, high=args.high)
     print(f"wrote {doc['files']['grid']}, {doc['files']['table']}, {doc['files']['plot']}")
     return 0
 
@@ -267,7 +325,35 @@ def run_view(args):
         w, h = (int(v) for v in args.size.lower().split("x"))
     except ValueError:
         raise UserError(f"--size {args.size!r}: use WxH, e.g. 1100x800") from None
+    check_int_range(w, "--size width", 64, 16384, " pixels")
+    check_int_range(h, "--size height", 64, 16384, " pixels")
+    check_display(args.window)
     with _PrintedWarnings():
         scene = scene_from_args(args)
         settings = settings_from_args(args)
-    return run_viewer(scene, args.technique, settings, size=(w, h), window=args.window)
+        high = load_high_arg(args, scene)
+    return run_viewer(scene, args.technique, settings, size=(w, h), window=args.window,
+                      high=high.mesh if high is not None else None)
+
+
+def check_display(window):
+    """Before opening a window: its toolkit is installed and (on X11 / Wayland systems) a display
+    is reachable, each with a message saying what to do.
+    """
+    import importlib.util
+
+    package = WINDOW_PACKAGES.get(window, window)
+    module = {"pysdl2": "sdl2", "PySide2": "PySide2", "PyQt5": "PyQt5"}.get(package, package)
+    if importlib.util.find_spec(module) is None:
+        raise UserError(f"--window {window}: its toolkit is not installed: pip install {package} "
+                        "(or use --window pyglet, the default)")
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise UserError("no display: DISPLAY (and WAYLAND_DISPLAY) are not set, so no window can open; run it "
+                        "on a desktop session, or without one use `parallax render` or `parallax compare`")
+    display = os.environ.get("DISPLAY", "")
+    if sys.platform.startswith("linux") and display and not os.environ.get("WAYLAND_DISPLAY"):
+        number = display.rpartition(":")[2].split(".")[0]
+        host = display.rpartition(":")[0]
+        if not host and number.isdigit() and not os.path.exists(f"/tmp/.X11-unix/X{number}"):
+            raise UserError(f"cannot connect to the X display DISPLAY={display!r}: no X server listens there; "
+                            "set DISPLAY to a running display (e.g. :0), or use `parallax render` / `parallax compare`")

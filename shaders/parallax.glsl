@@ -14,12 +14,22 @@
 // Optional: PARALLAX_MAX_LAYERS (default 256) bounds every loop at compile time.
 //
 // Conventions (docs/CONVENTIONS.md):
-//   depth map: .r = depth in [0, 1], white (1) = deepest, black (0) = on the polygon;
+//   depth map: .r = depth in [0, 1], white (1) = deepest, black (0) = highest;
+//   reference plane: the polygon lies at depth u_reference_depth (the manifest's
+//   parallax.depth_of_zero_height, d0; 0 for a plain texture set, whose polygon is the relief's top).
+//   Heights above the polygon (depth < d0) rise out of it: the eye ray enters the relief's top
+//   (depth 0) at uv + V.xy / V.z * d0 * height_scale, towards the eye, and every march starts there
+//   (the role of Unreal's ReferencePlane input to ParallaxOcclusionMapping);
 //   V: unit tangent-space vector from the surface point towards the eye, +z out of the surface;
 //   height_scale: the depth range in UV units, so the eye ray reaches depth d at
-//   uv - V.xy / V.z * d * height_scale (the offset always points away from the eye).
+//   uv - V.xy / V.z * (d - d0) * height_scale (towards the eye above the polygon, away below).
+//   charts: an atlas's charts are not neighbours in texture space. With u_chart_clamp the ray's uv
+//   is kept inside the disc about the entry uv that lies in the entry's chart (radius from
+//   u_chart_map, viewer/charts.py): beyond it the ray runs straight down, so no read crosses into
+//   another chart (or the gutter between charts). Off for tiling texture sets.
 // Tunables (uniforms, never defines, so changing them needs no recompile):
-//   u_height_scale (UV units), u_min_layers, u_max_layers (float layer counts),
+//   u_height_scale (UV units), u_reference_depth (d0, [0, 1]), u_min_layers, u_max_layers (float
+//   layer counts), u_chart_clamp (on / off),
 //   u_refine_steps (binary-search halvings for USE_RELIEF),
 //   u_search_anisotropy (>= 1: see "search footprint" below),
 //   u_cone_steps, u_cone_refine_steps, u_cone_tolerance, u_cone_skip (USE_CONE, see there).
@@ -42,6 +52,7 @@
 #define PARALLAX_MIN_VIEW_Z 0.05
 
 uniform float u_height_scale;
+uniform float u_reference_depth;  // depth of the polygon (height 0), normalised [0, 1]
 uniform float u_min_layers;
 uniform float u_max_layers;
 uniform int u_refine_steps;
@@ -60,9 +71,32 @@ uniform float u_cone_tolerance;   // texels of uv travel: a hit known this close
 uniform float u_cone_skip;        // texels of uv travel a secant step may go beyond the cone
 #endif
 
+// The chart map: .r = distance from the texel centre to the nearest texel of another chart (or of
+// no chart), UV units; 0 off every chart. One level, bilinear (a blend with an off-chart texel only
+// shrinks the radius). Bound but unused (u_chart_clamp false) for tiling texture sets.
+uniform bool u_chart_clamp;
+uniform sampler2D u_chart_map;
+
 float parallax_depth(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy)
 {
     return textureGrad(depth_map, uv, duv_dx, duv_dy).r;
+}
+
+// Radius (UV units) of the disc about entry_uv (the fragment's own uv) that lies in its chart;
+// effectively unbounded without the chart clamp.
+float chart_radius(vec2 entry_uv)
+{
+    if (!u_chart_clamp) return 1e9;
+    return textureLod(u_chart_map, entry_uv, 0.0).r;
+}
+
+// uv pulled back onto the chart disc (entry uv, radius): a point of the ray's uv line beyond the
+// radius is moved to the radius along the same line, so the ray there descends vertically.
+vec2 chart_clamp(vec2 uv, vec3 chart)
+{
+    vec2 d = uv - chart.xy;
+    float len = length(d);
+    return len > chart.z ? chart.xy + d * (chart.z / max(len, 1e-12)) : uv;
 }
 
 // Search footprint. At a grazing angle a pixel's uv footprint is an ellipse stretched along the
@@ -94,22 +128,29 @@ float parallax_lod(sampler2D depth_map, vec2 duv_dx, vec2 duv_dy)
     return log2(max(footprint, 1e-8));
 }
 
-// depth_map: the depth texture; uv: the fragment's interpolated uv; duv_dx, duv_dy: dFdx / dFdy of
-// that uv (taken by the caller in uniform control flow); V: unit tangent-space vector to the eye;
-// strength: in [0, 1], scales the depth range and the layer counts (1 = full parallax; LOD fade).
+// depth_map: the depth texture; uv: the fragment's interpolated uv (where the eye ray crosses the
+// polygon, at depth u_reference_depth); duv_dx, duv_dy: dFdx / dFdy of that uv (taken by the caller
+// in uniform control flow); V: unit tangent-space vector to the eye; strength: in [0, 1], scales the
+// depth range and the layer counts (1 = full parallax; LOD fade); chart_r: chart_radius(uv).
 // hit_depth (out): the ray's depth at the hit, normalised [0, 1] (the depth map's units; times
-// strength * u_height_scale it is UV units below the polygon): pixel depth offset and shadows use it.
+// strength * u_height_scale, less u_reference_depth, it is UV units below the polygon): pixel depth
+// offset and shadows use it.
 // samples (out): depth-map reads made, for the cost statistics and the heat-map view.
 // Returns the uv at which the eye ray meets the depth map.
 vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V, float strength,
-                 out float hit_depth, out float samples)
+                 float chart_r, out float hit_depth, out float samples)
 {
     float view_z = max(V.z, PARALLAX_MIN_VIEW_Z);
     float height_scale = u_height_scale * strength;
+    float d0 = clamp(u_reference_depth, 0.0, 1.0);
+    vec3 chart = vec3(uv, chart_r);
     samples = 0.0;
-    hit_depth = 0.0;
+    hit_depth = d0;
     if (height_scale <= 0.0) return uv;  // faded out (or a flat map): nothing to search
     search_gradients(duv_dx, duv_dy, duv_dx, duv_dy);  // parameters are copies: safe to overwrite
+    // --- reference plane: where the eye ray enters the relief's top (depth 0) ---
+    // the polygon is at depth d0, so the top lies d0 * height_scale above it, towards the eye
+    vec2 top_uv = uv + V.xy / view_z * (d0 * height_scale);
 
 #if defined(USE_PARALLAX_OFFSET)
     // Parallax mapping: Kaneko et al. 2001, "Detailed shape representation with parallax mapping".
@@ -117,13 +158,14 @@ vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V,
     float depth = parallax_depth(depth_map, uv, duv_dx, duv_dy);
     samples = 1.0;
     hit_depth = depth;
+    // measured from the polygon: a texel above it (depth < d0) shifts towards the eye
 #if defined(USE_OFFSET_LIMIT)
     // Offset limiting: Welsh 2004, "Parallax mapping with offset limiting". No divide by V.z: the
-    // shift never exceeds depth * height_scale, trading depth at grazing angles for stable texels.
-    hit_depth = depth * view_z;  // the shift is that of a ray reaching only this deep
-    return uv - V.xy * (depth * height_scale);
+    // shift never exceeds |depth - d0| * height_scale, trading depth at grazing angles for stable texels.
+    hit_depth = d0 + (depth - d0) * view_z;  // the shift is that of a ray reaching only this deep
+    return chart_clamp(uv - V.xy * ((depth - d0) * height_scale), chart);
 #else
-    return uv - V.xy / view_z * (depth * height_scale);
+    return chart_clamp(uv - V.xy / view_z * ((depth - d0) * height_scale), chart);
 #endif
 
 #elif defined(USE_STEEP) || defined(USE_POM) || defined(USE_RELIEF)
@@ -144,15 +186,15 @@ vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V,
     // uv shift per layer: the full shift at depth 1 divided into layer_count steps.
     vec2 uv_step = -V.xy / view_z * (height_scale * layer_step);
 
-    // --- linear search: march until the ray is at or below the map ---
-    vec2 ray_uv = uv;
+    // --- linear search from the top: march until the ray is at or below the map ---
+    vec2 ray_uv = chart_clamp(top_uv, chart);
     float ray_depth = 0.0;
     float map_depth = parallax_depth(depth_map, ray_uv, duv_dx, duv_dy);
     samples = 1.0;
     int steps = 0;
     for (int i = 1; i <= PARALLAX_MAX_LAYERS; ++i) {
         if (i > layer_count || ray_depth >= map_depth) break;
-        ray_uv = uv + uv_step * float(i);
+        ray_uv = chart_clamp(top_uv + uv_step * float(i), chart);
         // From the index, not by accumulation: summed steps can stop just short of 1.0 and miss a
         // texel of depth exactly 1.
         ray_depth = float(i) * layer_step;
@@ -161,8 +203,8 @@ vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V,
         steps = i;
     }
     // Hit on the very first read (the map is at depth 0 here): nothing lies before it to refine.
-    if (steps == 0) return uv;
     hit_depth = ray_depth;
+    if (steps == 0) return ray_uv;
 
 #if defined(USE_STEEP)
     // Steep parallax mapping: McGuire & McGuire 2005. The first layer below the map, as it is.
@@ -172,7 +214,7 @@ vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V,
     // Parallax occlusion mapping: Tatarchuk 2006, "Dynamic parallax occlusion mapping with
     // approximate soft shadows". The ray and the map are both taken as straight between the layer
     // above (before) and the layer below (after) the crossing; their intersection is interpolated.
-    vec2 before_uv = ray_uv - uv_step;
+    vec2 before_uv = chart_clamp(top_uv + uv_step * float(steps - 1), chart);
     float after = map_depth - ray_depth;  // <= 0: the ray is below the map
     float before = parallax_depth(depth_map, before_uv, duv_dx, duv_dy) - (ray_depth - layer_step);  // >= 0
     samples += 1.0;
@@ -184,7 +226,7 @@ vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V,
 #else  // USE_RELIEF
     // Relief mapping: Policarpo, Oliveira & Comba 2005, "Real-time relief mapping on arbitrary
     // polygonal surfaces". Binary search between the last layer above the map and the first below.
-    vec2 above_uv = ray_uv - uv_step;
+    vec2 above_uv = chart_clamp(top_uv + uv_step * float(steps - 1), chart);
     float above_depth = ray_depth - layer_step;
     vec2 below_uv = ray_uv;
     float below_depth = ray_depth;
@@ -238,7 +280,7 @@ vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V,
     float tolerance = max(u_cone_tolerance, 1e-3) * texel;  // UV units
     // the most a secant step may add, as ray depth (1e-6: a head-on ray moves no uv at all)
     float max_skip = u_cone_skip * texel / max(ray_ratio, 1e-6);
-    vec3 p = vec3(uv, 0.0);
+    vec3 p = vec3(top_uv, 0.0);  // the ray itself; its reads are pulled onto the chart disc
     vec3 above = p;          // last point known to be above the map ...
     float above_gap = 0.0;   // ... and the map's depth there minus the ray's (> 0)
     float gap = 0.0;         // the same at p (<= 0 once p is below the map)
@@ -247,11 +289,11 @@ vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V,
     bool jumped = false;
     for (int i = 0; i < PARALLAX_MAX_LAYERS; ++i) {
         if (i >= u_cone_steps) break;
-        vec2 cone = textureLod(u_cone_map, p.xy, 0.0).rg;
+        vec2 cone = textureLod(u_cone_map, chart_clamp(p.xy, chart), 0.0).rg;
         samples += 1.0;
         gap = cone.r - p.z;
         if (gap <= 0.0) {
-            found = i > 0;  // below the map at the very start (depth 0 there): the hit is uv itself
+            found = i > 0;  // below the map at the very start (depth 0 there): the hit is the top uv
             break;
         }
         if (jumped && gap * ray_ratio <= tolerance) {
@@ -281,7 +323,7 @@ vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V,
             p = mix(above, below, w);
             float span = (below.z - above.z) * ray_ratio;  // the bracket's length in uv
             if (i >= u_cone_refine_steps || span <= tolerance || (1.0 - w) * span <= 0.5 * tolerance) break;
-            gap = parallax_depth(depth_map, p.xy, duv_dx, duv_dy) - p.z;
+            gap = parallax_depth(depth_map, chart_clamp(p.xy, chart), duv_dx, duv_dy) - p.z;
             samples += 1.0;
             if (gap <= 0.0) {
                 below = p;
@@ -298,7 +340,7 @@ vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V,
         }
     }
     hit_depth = p.z;
-    return p.xy;
+    return chart_clamp(p.xy, chart);
 
 #else
     return uv;  // no technique: the surface as it is

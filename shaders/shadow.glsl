@@ -29,11 +29,14 @@ uniform float u_shadow_softness;
 
 // depth_map, duv_dx, duv_dy: as for parallax_uv (the search footprint is taken here as well);
 // uv, depth: the displaced point (normalised depth); L: unit, tangent space; height_scale: UV
-// units (with the LOD fade applied); enabled: false returns 1 at no cost (the caller passes
-// u_shadows, or true for the debug view). samples (inout): depth reads are added.
+// units (with the LOD fade applied); chart: (entry uv, chart_radius) as for parallax_uv: the
+// shadow ray's reads stay on that disc (chart_clamp), so no blocker is read from another chart;
+// enabled: false returns 1 at no cost (the caller passes u_shadows, or true for the debug view).
+// samples (inout): depth reads are added. The reference plane (u_reference_depth) plays no part:
+// blockers and receiver are both in the relief, whose top is depth 0 wherever the polygon lies.
 // Returns the direct light's multiplier in [1 - u_shadow_strength, 1].
 float parallax_shadow(sampler2D depth_map, vec2 uv, float depth, vec3 L, vec2 duv_dx, vec2 duv_dy,
-                      float height_scale, bool enabled, inout float samples)
+                      float height_scale, vec3 chart, bool enabled, inout float samples)
 {
     if (!enabled || u_shadow_samples < 1 || height_scale <= 0.0) return 1.0;
     float light_z = max(L.z, SHADOW_MIN_LIGHT_Z);
@@ -55,7 +58,7 @@ float parallax_shadow(sampler2D depth_map, vec2 uv, float depth, vec3 L, vec2 du
         if (i > count) break;
         // climb in equal depth steps; the last one stops short of depth 0, where nothing blocks
         float climb = depth * float(i) / float(count + 1);
-        vec2 sample_uv = uv + uv_per_depth * climb;
+        vec2 sample_uv = chart_clamp(uv + uv_per_depth * climb, chart);
         float map_depth = parallax_depth(depth_map, sample_uv, search_dx, search_dy);
         samples += 1.0;
         // rise above the point and horizontal distance, both in UV units

@@ -60,10 +60,12 @@ void main()
     float strength = 1.0;
     float visibility = 1.0;
     float lod = 0.0;
+    float chart_r = 0.0;
 #ifdef HAS_PARALLAX
     lod = parallax_lod(u_depth_map, duv_dx, duv_dy);
     strength = lod_fade_strength(lod);
-    uv = parallax_uv(u_depth_map, v_uv, duv_dx, duv_dy, V, strength, hit_depth, samples);
+    chart_r = chart_radius(v_uv);
+    uv = parallax_uv(u_depth_map, v_uv, duv_dx, duv_dy, V, strength, chart_r, hit_depth, samples);
     if (u_discard_outside && (any(lessThan(uv, vec2(0.0))) || any(greaterThan(uv, vec2(1.0)))))
         discard;
 #endif
@@ -84,16 +86,18 @@ void main()
     // below its own texel.
     // (the shadow debug view shows the term even while the shadows are off)
     visibility = parallax_shadow(u_depth_map, uv, depth, L, duv_dx, duv_dy, u_height_scale * strength,
-                                 u_shadows || u_debug_view == DEBUG_SHADOW, samples);
+                                 vec3(v_uv, chart_r), u_shadows || u_debug_view == DEBUG_SHADOW, samples);
 #endif
 
 #ifdef USE_DEPTH_OFFSET
-    // Pixel depth offset. The parallax hit lies on the eye ray, hit_depth * strength * depth range
-    // (object units) below the polygon's plane; along the unit eye ray that is that depth / V.z
-    // (V tangent space, V.z = cos of the view angle, guarded like the search's). Its clip position
-    // gives the window depth, mapped by glDepthRange like the fixed-function depth.
+    // Pixel depth offset. The parallax hit lies on the eye ray, (hit_depth - d0) * strength * depth
+    // range (object units) below the polygon's plane (negative: above it, in front of the polygon,
+    // where the relief rises out of a reference plane d0 > 0); along the unit eye ray that is that
+    // depth / V.z (V tangent space, V.z = cos of the view angle, guarded like the search's). Its clip
+    // position gives the window depth, mapped by glDepthRange like the fixed-function depth.
     vec3 eye_dir = normalize(u_eye - v_position);
-    float along_ray = hit_depth * strength * u_displace_scale / max(V.z, PARALLAX_MIN_VIEW_Z);
+    float along_ray = (hit_depth - u_reference_depth) * strength * u_displace_scale
+                      / max(V.z, PARALLAX_MIN_VIEW_Z);
     vec4 clip = u_view_proj * vec4(v_position - eye_dir * along_ray, 1.0);
     float ndc_z = clip.z / clip.w;
     gl_FragDepth = clamp(0.5 * gl_DepthRange.diff * ndc_z + 0.5 * (gl_DepthRange.near + gl_DepthRange.far),

@@ -3,8 +3,11 @@
 // vectors projected into that frame (the lecture's tangent-space vectors, interpolated per pixel).
 //
 // Defines: USE_DISPLACEMENT - the `displaced` reference: each vertex of a densely tessellated copy
-// of the surface moves along -N by depth * u_displace_scale (object units), i.e. the depth map
-// turned into real geometry.
+// of the surface moves along -D by (depth - u_reference_depth) * u_displace_scale (object units),
+// i.e. the depth map turned into real geometry about the reference plane. Depth and direction D
+// come per vertex (in_depth, in_displace_dir: viewer/displacement.py samples the depth map on the
+// CPU and averages both over every vertex welded to the same point, so the two sides of a UV seam
+// move alike and the surface stays closed).
 
 #include "common/tbn.glsl"
 
@@ -18,11 +21,10 @@ uniform vec3 u_eye;     // camera position, world
 uniform vec3 u_light;   // point-light position, world
 
 #ifdef USE_DISPLACEMENT
-// The depth map through its own sampler object: bilinear, no mipmaps, no anisotropy. Anisotropic
-// filtering needs screen-space derivatives, which a vertex shader does not have (Mesa llvmpipe
-// returns garbage for such fetches, punching holes into the surface).
-uniform sampler2D u_depth_vertex_map;
+in float in_depth;        // depth map at the vertex (bilinear, level 0), averaged over its weld
+in vec3 in_displace_dir;  // unit smooth normal averaged over the weld
 uniform float u_displace_scale;  // depth range in object units = height_scale_uv / uv_per_object_unit
+uniform float u_reference_depth; // depth of the polygon (height 0)
 #endif
 
 out vec3 v_position;  // world (displaced for USE_DISPLACEMENT): pixel depth offset starts here
@@ -36,9 +38,7 @@ void main()
 {
     vec3 position = in_position;
 #ifdef USE_DISPLACEMENT
-    // Mip level 0: a vertex has no footprint, and the reference is the map itself, unfiltered.
-    float depth = textureLod(u_depth_vertex_map, in_uv, 0.0).r;
-    position -= in_normal * (depth * u_displace_scale);
+    position -= in_displace_dir * ((in_depth - u_reference_depth) * u_displace_scale);
 #endif
     mat3 tbn = tangent_frame(in_normal, in_tangent);
     v_position = position;

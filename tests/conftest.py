@@ -1,5 +1,7 @@
 """Shared fixtures: one headless GL context per session, checked for GL errors around each use;
-a temporary cone-map cache; the golden-image comparison."""
+a temporary cone-map cache; the scaled-cube low-poly; the golden-image comparison.
+
+Helpers that are not fixtures live in ``tests/helpers/`` (data paths, meshes, bake read-back)."""
 
 import os
 from pathlib import Path
@@ -27,6 +29,34 @@ def cone_cache_dir(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def scaled_cube(tmp_path_factory):
+    """Path of ``cube.obj`` scaled by 4.16 (``helpers.meshes.scaled_cube_obj``), written once per
+    session: the low-poly of ``bumpy-cube.obj``. Tests read it, never change it."""
+    from helpers.meshes import scaled_cube_obj
+
+    return scaled_cube_obj(tmp_path_factory.mktemp("scaled-cube"))
+
+
+@pytest.fixture(scope="session")
+def baked(tmp_path_factory):
+    """The good asset of the ``parallax check`` tests: ``bumpy-cube.obj`` baked onto the scaled cube
+    at 128², once per session (``helpers.assets.bake_once``). Tests read it, never change it."""
+    from helpers.assets import bake_once
+
+    return bake_once(tmp_path_factory)
+
+
+@pytest.fixture
+def asset(baked, tmp_path):
+    """A private copy of ``baked`` for a test to corrupt."""
+    import shutil
+
+    dst = tmp_path / "asset"
+    shutil.copytree(baked, dst)
+    return dst
+
+
+@pytest.fixture(scope="session")
 def gl_session_ctx():
     """A standalone OpenGL 3.3+ context (EGL first) for the whole session."""
     from viewer.context import standalone_context
@@ -50,7 +80,8 @@ def gl_ctx(gl_session_ctx):
 def golden(tmp_path):
     """``golden(image, name)``: compare an (h, w, 3) image in [0, 1] with ``tests/golden/<name>``
     by SSIM (RGB, 7 x 7 window); on failure write golden | render | 4 x |difference| to a temporary
-    folder and name it. ``PARALLAX_UPDATE_GOLDEN=1`` (re)writes the golden image instead."""
+    folder and name it. ``PARALLAX_UPDATE_GOLDEN=1`` (re)writes the golden image instead and skips
+    the test: an image compared with itself proves nothing."""
     from skimage.metrics import structural_similarity
 
     from pipeline.asset.images import read_image, write_png
@@ -60,6 +91,7 @@ def golden(tmp_path):
         if UPDATE_GOLDEN:
             GOLDEN.mkdir(exist_ok=True)
             write_png(path, image, bits=8)
+            pytest.skip(f"{name}: golden image rewritten (PARALLAX_UPDATE_GOLDEN=1), nothing compared")
         assert path.is_file(), f"no golden image {path}: run with PARALLAX_UPDATE_GOLDEN=1 to create it"
         reference = read_image(path)[:, :, :3]
         assert reference.shape == image.shape, (reference.shape, image.shape)

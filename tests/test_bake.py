@@ -10,13 +10,14 @@ import os
 import numpy as np
 import pytest
 
-from bakeutil import MESHES, angle_deg, texel_frames, write_obj
-from pipeline.geometry import maps
-from pipeline.bake.bake import bake
+from helpers.bake import angle_deg, texel_frames
+from helpers.data import mesh_file
+from helpers.meshes import write_obj
 from parallax.cli import main
-from pipeline.bake.config import BakeConfig
 from pipeline.asset.images import image_info, read_image
+from pipeline.bake import BakeConfig, bake
 from pipeline.bake.samples import grid_mesh
+from pipeline.geometry import maps
 
 AMP = 0.05
 
@@ -162,9 +163,9 @@ def test_bumped_sphere_onto_coarse_sphere(tmp_path):
     assert np.median(ang) < 0.3 and np.percentile(ang, 99) < 1.5, (np.median(ang), np.percentile(ang, 99))
 
 
-def test_bake_is_deterministic(tmp_path):
-    high = str(MESHES / "bumpy-cube.obj")
-    low = _scaled_cube(tmp_path)
+def test_bake_is_deterministic(tmp_path, scaled_cube):
+    high = str(mesh_file("bumpy-cube.obj"))
+    low = scaled_cube
     digests = []
     for k in range(2):
         m = bake(BakeConfig(high=high, low=low, out=str(tmp_path / f"a{k}"), resolution=128, quiet=True))
@@ -172,16 +173,9 @@ def test_bake_is_deterministic(tmp_path):
     assert digests[0] == digests[1]
 
 
-def _scaled_cube(tmp_path, scale=4.16):
-    from pipeline.bake.meshio import load_mesh
-
-    cube = load_mesh(MESHES / "cube.obj")
-    return write_obj(tmp_path / "cube416.obj", cube.positions * scale, cube.faces, uvs=cube.uvs)
-
-
-def test_real_bumpy_cube_onto_cube(tmp_path):
-    low = _scaled_cube(tmp_path)
-    m = bake(BakeConfig(high=str(MESHES / "bumpy-cube.obj"), low=low, out=str(tmp_path / "a"),
+def test_real_bumpy_cube_onto_cube(tmp_path, scaled_cube):
+    low = scaled_cube
+    m = bake(BakeConfig(high=str(mesh_file("bumpy-cube.obj")), low=low, out=str(tmp_path / "a"),
                         resolution=256, quiet=True))
     st = m["stats"]
     assert m["inputs"]["low"]["uv_source"] == "file"
@@ -193,8 +187,8 @@ def test_real_bumpy_cube_onto_cube(tmp_path):
 
 
 def test_real_spot_onto_control_mesh(tmp_path):
-    m = bake(BakeConfig(high=str(MESHES / "spot" / "spot_triangulated.obj"),
-                        low=str(MESHES / "spot" / "spot_control_mesh.obj"), out=str(tmp_path / "a"),
+    m = bake(BakeConfig(high=str(mesh_file("spot/spot_triangulated.obj")),
+                        low=str(mesh_file("spot/spot_control_mesh.obj")), out=str(tmp_path / "a"),
                         resolution=256, quiet=True))
     st = m["stats"]
     # Spot's UVs reach u = -0.052: outside the texture, so auto re-unwraps and says why
@@ -209,22 +203,50 @@ def test_real_spot_onto_control_mesh(tmp_path):
     assert np.median(h[mask]) < 0
 
 
-def test_real_bunny_unwrap_path(tmp_path):
-    m = bake(BakeConfig(high=str(MESHES / "stanford-bunny.obj"), low=str(MESHES / "bunny.off"),
-                        out=str(tmp_path / "a"), resolution=256, quiet=True))
+# three holes cut out of the teapot's body and spout (radius 0.3 around each centre, object units)
+TEAPOT_HOLES = np.array([[0.0, 1.5, 2.0], [0.0, 1.5, -2.0], [2.0, 1.2, 0.0]])
+TEAPOT_HOLE_RADIUS = 0.3
+
+
+def test_real_teapot_unwrap_path(tmp_path):
+    """The Utah teapot (6.4 units long) with three holes cut into it, baked onto the intact
+    teapot decimated to ~1,500 faces and written without UVs: xatlas unwraps the low-poly, the
+    rays over the holes miss (and only there), and the heights stay at the decimation error."""
+    from pipeline.bake.lowpoly import decimate
+    from pipeline.bake.meshio import load_mesh
+
+    teapot = load_mesh(mesh_file("teapot.obj"))
+    low = write_obj(tmp_path / "teapot_low.obj", *decimate(teapot.positions, teapot.faces, 1500))
+    tri = teapot.positions[teapot.faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    near_hole = np.linalg.norm(tri.mean(1)[:, None] - TEAPOT_HOLES[None], axis=2).min(1) < TEAPOT_HOLE_RADIUS
+    cut = area[near_hole].sum() / area.sum()  # 1.8 % of the surface
+    high = write_obj(tmp_path / "teapot_holes.obj", teapot.positions, teapot.faces[~near_hole])
+    m = bake(BakeConfig(high=high, low=low, out=str(tmp_path / "a"), resolution=256, quiet=True))
     st = m["stats"]
     assert m["inputs"]["low"]["uv_source"] == "xatlas"
     assert st["charts"] > 5 and 0.2 < st["coverage"] < 0.9
-    # the scan has holes (its base is open) where the decimated bunny is closed: those rays miss
-    assert 0.001 < st["miss_rate"] < 0.03
-    # the low-poly decimates the same scan in the same frame: heights are ~1e-3 of its 0.15 size
-    h = read_image(os.path.join(m["_dir"], "height.exr"))[:, :, 0]
-    mask = read_image(os.path.join(m["_dir"], "mask.png"))[:, :, 0] > 0.5
-    assert np.percentile(np.abs(h[mask]), 99) < 0.002
+    # rays over the holes miss (measured 1.2 % for 1.8 % of the area cut: some pass through a
+    # hole and meet the far wall inside the auto ray window)
+    assert 0.3 * cut < st["miss_rate"] < cut
+    f = texel_frames(m["_dir"], m)
+    missed = read_image(os.path.join(m["_dir"], "misses.png"))[:, :, 0].reshape(-1)[f["index"]] > 0.5
+    hole_distance = np.linalg.norm(f["P"][:, None] - TEAPOT_HOLES[None], axis=2).min(1)
+    # the misses lie over the cut holes (rays from texels a little beyond the cut radius slant in:
+    # measured up to 0.42) or at the spout's own open end (x > 2.8, y ~ 2.46: 12 of 200 measured)
+    spout_end = (f["P"][:, 0] > 2.8) & (f["P"][:, 1] > 2.3)
+    stray = missed & (hole_distance > TEAPOT_HOLE_RADIUS + 0.15) & ~spout_end
+    assert missed.sum() > 100 and stray.sum() <= 2, f["P"][stray]
+    # away from the holes the low-poly decimates the same surface: heights at the decimation error
+    # (99th percentile measured 0.011, 0.2 % of the teapot's size)
+    h = read_image(os.path.join(m["_dir"], "height.exr"))[:, :, 0].reshape(-1)[f["index"]]
+    mask = read_image(os.path.join(m["_dir"], "mask.png"))[:, :, 0].reshape(-1)[f["index"]] > 0.5
+    far = mask & (hole_distance > TEAPOT_HOLE_RADIUS + 0.5)
+    assert far.sum() > 0.8 * mask.sum() and np.percentile(np.abs(h[far]), 99) < 0.03
 
 
 def test_decimate_path(tmp_path):
-    m = bake(BakeConfig(high=str(MESHES / "bumpy-cube.obj"), target_faces=500, out=str(tmp_path / "a"),
+    m = bake(BakeConfig(high=str(mesh_file("bumpy-cube.obj")), target_faces=500, out=str(tmp_path / "a"),
                         resolution=128, quiet=True))
     assert m["inputs"]["low"]["source"] == "decimated"
     assert 400 <= m["inputs"]["low"]["faces"] <= 520
@@ -233,19 +255,19 @@ def test_decimate_path(tmp_path):
 
 # ---- CLI ---------------------------------------------------------------------------------------
 
-def test_cli_bake_end_to_end(tmp_path, capsys):
+def test_cli_bake_end_to_end(tmp_path, capsys, scaled_cube):
     import trimesh
 
-    low = _scaled_cube(tmp_path)
+    low = scaled_cube
     out = tmp_path / "cli"
-    rc = main(["bake", str(MESHES / "bumpy-cube.obj"), "--low", low, "--out", str(out),
+    rc = main(["bake", str(mesh_file("bumpy-cube.obj")), "--low", low, "--out", str(out),
                "--resolution", "128", "--normal-y", "dx"])
     assert rc == 0
     text = capsys.readouterr().out
     assert "bumpy-cube.glb" in text and "coverage" in text
     m = __import__("json").load(open(out / "asset.json"))
     assert m["conventions"]["normal_y"] == "dx" and m["config"]["resolution"] == 128
-    assert m["inputs"]["high"]["sha256"] == hashlib.sha256(open(MESHES / "bumpy-cube.obj", "rb").read()).hexdigest()
+    assert m["inputs"]["high"]["sha256"] == hashlib.sha256(open(mesh_file("bumpy-cube.obj"), "rb").read()).hexdigest()
     scene = trimesh.load(out / "bumpy-cube.glb")
     assert len(scene.geometry) == 1
     assert not [p for p in os.listdir(tmp_path) if ".tmp-" in p]
@@ -269,9 +291,9 @@ def _bad(tmp_path, capsys, argv, needle):
     return lines[0]
 
 
-def test_bad_inputs_fail_cleanly(tmp_path, capsys):
-    cube = _scaled_cube(tmp_path)
-    bumpy = str(MESHES / "bumpy-cube.obj")
+def test_bad_inputs_fail_cleanly(tmp_path, capsys, scaled_cube):
+    cube = scaled_cube
+    bumpy = str(mesh_file("bumpy-cube.obj"))
     # missing file
     line = _bad(tmp_path, capsys, ["bake", str(tmp_path / "nope.obj"), "--low", cube], "not found")
     assert "nope.obj" in line
@@ -300,8 +322,8 @@ def test_bad_inputs_fail_cleanly(tmp_path, capsys):
                                    "--resolution", "64"], "every ray missed")
     assert "far.obj" in line
     # --unwrap keep with UVs outside [0, 1]
-    spot = str(MESHES / "spot" / "spot_control_mesh.obj")
-    _bad(tmp_path, capsys, ["bake", str(MESHES / "spot" / "spot_triangulated.obj"), "--low", spot,
+    spot = str(mesh_file("spot/spot_control_mesh.obj"))
+    _bad(tmp_path, capsys, ["bake", str(mesh_file("spot/spot_triangulated.obj")), "--low", spot,
                             "--unwrap", "keep"], "leave [0, 1]")
     # absurd resolution
     _bad(tmp_path, capsys, ["bake", bumpy, "--low", cube, "--resolution", "100000"], "resolution")
@@ -320,13 +342,14 @@ def test_partial_misses_reported(tmp_path):
     assert misses[0, 0] == 1.0 and misses[32, 32] == 0.0
 
 
-def test_cone_map_in_asset(tmp_path):
+def test_cone_map_in_asset(tmp_path, scaled_cube):
     """--cone writes cone.png: the relaxed cone map of the written depth map, listed and checked."""
-    from pipeline.geometry.cone import read_cone_png, relaxed_cone_map
+    from pipeline.asset.cone_png import read_cone_png
+    from pipeline.geometry.cone import relaxed_cone_map
 
-    low = _scaled_cube(tmp_path)
+    low = scaled_cube
     out = tmp_path / "cone"
-    assert main(["bake", str(MESHES / "bumpy-cube.obj"), "--low", low, "--out", str(out),
+    assert main(["bake", str(mesh_file("bumpy-cube.obj")), "--low", low, "--out", str(out),
                  "--resolution", "64", "--cone", "--quiet"]) == 0
     m = __import__("json").load(open(out / "asset.json"))
     assert m["files"]["cone"]["path"] == "cone.png" and m["cone"]["file"] == "cone.png"

@@ -13,15 +13,13 @@ import os
 import numpy as np
 import pytest
 
-from bakeutil import MESHES, write_obj
-from pipeline.bake import bake as bake_module
-from pipeline.bake import rays
-from pipeline.bake.bake import bake
+from helpers.data import mesh_file
+from helpers.meshes import write_obj
 from parallax.cli import main
-from pipeline.bake.config import BakeConfig
-from pipeline.errors import UserError
 from pipeline.asset.images import image_info, read_image
+from pipeline.bake import BakeConfig, atlas, bake, rays, sampling
 from pipeline.bake.samples import grid_mesh
+from pipeline.errors import UserError
 
 QUAD = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)
 QUAD_FACES = [[0, 1, 2], [0, 2, 3]]
@@ -35,24 +33,17 @@ def _digests(manifest):
     return out
 
 
-def _cube(tmp_path, scale=4.16):
-    from pipeline.bake.meshio import load_mesh
-
-    cube = load_mesh(MESHES / "cube.obj")
-    return write_obj(tmp_path / "cube416.obj", cube.positions * scale, cube.faces, uvs=cube.uvs)
-
-
 @pytest.mark.parametrize("supersample", [1, 2])
-def test_tiles_and_threads_do_not_show_in_the_maps(tmp_path, monkeypatch, supersample):
+def test_tiles_and_threads_do_not_show_in_the_maps(tmp_path, monkeypatch, supersample, scaled_cube):
     """Bumpy cube at 96²: one tile per texel row band of 5 vs one tile for the whole atlas, odd
     post-processing bands, 1 vs 2 threads: every file byte-identical (maps and GLB)."""
-    high, low = str(MESHES / "bumpy-cube.obj"), _cube(tmp_path)
+    high, low = str(mesh_file("bumpy-cube.obj")), scaled_cube
     cfg = dict(high=high, low=low, resolution=96, padding=4, supersample=supersample, quiet=True)
     whole = bake(BakeConfig(out=str(tmp_path / "whole"), tile=4096, **cfg))
-    monkeypatch.setattr(bake_module, "POST_ROWS", 7)
+    monkeypatch.setattr(sampling, "POST_ROWS", 7)
     monkeypatch.setattr(rays, "available_cpus", lambda: 1)
     tiled = bake(BakeConfig(out=str(tmp_path / "tiled"), tile=16, **cfg))
-    monkeypatch.setattr(bake_module, "SAMPLES_PER_TILE", 96 * 5 * supersample ** 2)
+    monkeypatch.setattr(atlas, "SAMPLES_PER_TILE", 96 * 5 * supersample ** 2)
     banded = bake(BakeConfig(out=str(tmp_path / "banded"), tile=16, **cfg))
     assert whole["stats"]["covered"] > 0.3 * 96 * 96
     assert _digests(whole) == _digests(tiled) == _digests(banded)
@@ -147,9 +138,9 @@ def test_cage_must_match_the_low_poly(tmp_path, capsys):
     assert "--cage needs --low" in capsys.readouterr().err
 
 
-def test_quiet_bake_prints_nothing_and_times_every_stage(tmp_path, capsys):
+def test_quiet_bake_prints_nothing_and_times_every_stage(tmp_path, capsys, scaled_cube):
     out = tmp_path / "q"
-    assert main(["bake", str(MESHES / "bumpy-cube.obj"), "--low", _cube(tmp_path), "--out", str(out),
+    assert main(["bake", str(mesh_file("bumpy-cube.obj")), "--low", scaled_cube, "--out", str(out),
                  "--resolution", "64", "--tile", "16", "--quiet"]) == 0
     captured = capsys.readouterr()
     assert captured.out == "" and captured.err == ""
@@ -163,9 +154,9 @@ def test_quiet_bake_prints_nothing_and_times_every_stage(tmp_path, capsys):
 def test_direct_embree_packets_agree_with_embreex():
     """The same nearest hits from 16-ray packets (ctypes) as from embreex's one-ray calls, and
     the same from any grouping of the rays into packets."""
-    from pipeline.bake.rays import RayScene, packet_lanes
-
     import trimesh
+
+    from pipeline.bake.rays import RayScene, packet_lanes
 
     sphere = trimesh.creation.icosphere(4)
     rng = np.random.default_rng(7)
@@ -193,11 +184,10 @@ def test_direct_embree_packets_agree_with_embreex():
 def test_fast_mesh_readers_match_trimesh(tmp_path):
     """Our OBJ and PLY readers give trimesh's faces, corner positions, UVs and normals."""
     from pipeline.bake import meshio
-
     from pipeline.bake.samples import write_ply
 
-    files = [MESHES / "bumpy-cube.obj", MESHES / "cube.obj", MESHES / "spot" / "spot_triangulated.obj",
-             MESHES / "teapot.obj"]
+    files = [mesh_file("bumpy-cube.obj"), mesh_file("cube.obj"), mesh_file("spot/spot_triangulated.obj"),
+             mesh_file("teapot.obj")]
     pos, faces = grid_mesh(30, _wave)
     files.append(write_obj(tmp_path / "vtn.obj", pos, faces, uvs=pos[:, :2] * 0.5 + 0.5,
                            normals=np.tile([0.0, 0.0, 1.0], (len(pos), 1))))
@@ -237,7 +227,7 @@ def test_png_encoder_round_trips_every_layout(tmp_path):
         top = (1 << bits) - 1
         q = rng.integers(0, top + 1, size=(33, 21, channels)).astype(np.uint16 if bits == 16 else np.uint8)
         path = tmp_path / f"x{channels}_{bits}.png"
-        sha, size = write_png_rows(path, 33, 21, channels, bits, lambda a, b: q[a:b], chunk_rows=4)
+        sha, size = write_png_rows(path, 33, 21, channels, bits, lambda a, b, q=q: q[a:b], chunk_rows=4)
         data = path.read_bytes()
         assert hashlib.sha256(data).hexdigest() == sha and len(data) == size
         info = image_info(path)

@@ -4,13 +4,13 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from bench import cases, evaluate, ground_truth, texels  # noqa: E402
+from helpers.data import mesh_file  # noqa: E402
 
 A, F = 0.05, 8.0
 
@@ -150,11 +150,8 @@ def test_sphere_case_files_are_deterministic_and_consistent(tmp_path):
     assert -0.06 < truth.h_mesh.min() < -0.03 and 0.05 < truth.h_mesh.max() < 0.075
 
 
-def test_cube_low_is_the_shared_cube_scaled():
-    shared = cases.SHARED_DATA / "meshes" / "cube.obj"
-    if not shared.exists():
-        pytest.fail(f"{shared}: shared test data missing")
-    low = cases.cube_low(4.16)
+def test_cube_low_is_the_cube_scaled():
+    low = cases.cube_low(4.16, mesh_file("cube.obj"))
     assert np.allclose(np.abs(low.positions), 2.08, atol=1e-6)
     # angle-weighted smooth normals of a cube's corners are the diagonals
     assert np.allclose(np.abs(low.normals), 1 / np.sqrt(3), atol=1e-6)

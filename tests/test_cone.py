@@ -1,8 +1,8 @@
-"""Relaxed cone maps (pipeline/cone.py) against brute force, analytic shapes and ray marching.
+"""Relaxed cone maps (pipeline/geometry/cone.py) against brute force, analytic shapes and ray marching.
 
-The height field is the one pipeline/cone.py documents: texel columns (nearest depth), a ray
-leaves it only through a side of a texel whose 4-neighbour is deeper. Three references, written
-independently of the kernel:
+The height field is the one pipeline/geometry/cone.py and docs/CONE.md document: texel columns
+(nearest depth), a ray leaves it only through a side of a texel whose 4-neighbour is deeper. Three
+references, written independently of the kernel:
 
 - ``_brute_cone``: every texel against every descending side as a segment in UV (texel centres
   from the documented row convention), O(N^2);
@@ -14,19 +14,18 @@ independently of the kernel:
 """
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.ndimage import gaussian_filter
 
-from pipeline.geometry import cone as cone_mod
-from pipeline.geometry.cone import (CONE_RATIO_MAX, decode_cone, descending_sides, encode_cone, read_cone_png,
-                           relaxed_cone_map, write_cone_png)
+from helpers.data import GODOT
+from pipeline.asset.cone_png import read_cone_png, write_cone_png
 from pipeline.asset.images import image_info, read_image
+from pipeline.geometry import cone as cone_mod
+from pipeline.geometry.cone import CONE_RATIO_MAX, decode_cone, descending_sides, encode_cone, relaxed_cone_map
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-BRICKS = DATA / "textures" / "godot-material_testers" / "texture_bricks_depth.jpg"
+BRICKS = GODOT / "texture_bricks_depth.jpg"
 
 
 def _smooth(shape, sigma, seed, levels=None):
@@ -177,14 +176,44 @@ def test_matches_brute_force(name, make, tile, constrained):
         assert (got < 1).mean() > 0.5  # the case does constrain most cones
 
 
+_SEARCH_PATHS_WANT = {}
+
+
+@pytest.mark.parametrize("band_rows", [1, 3])
 @pytest.mark.parametrize("tile", [True, False])
-def test_hierarchy_paths_match_brute_force(monkeypatch, tile):
-    # small first blocks and a half-resolution start on a small map: every path of the search
-    monkeypatch.setattr(cone_mod, "_SOURCE_TILE", 4)
-    monkeypatch.setattr(cone_mod, "_COARSE_MIN_SIZE", 8)
-    monkeypatch.setattr(cone_mod, "_CHUNK", 64)
+def test_search_paths_match_brute_force(monkeypatch, tile, band_rows):
+    # bands of 1 and 3 rows (a texel starts from the answers of the texels before it in its band;
+    # threads take whole bands), a non-power-of-two map (partial blocks at every level), narrow
+    # capped cones (the search starts low in the pyramid) and wide ones (from its top)
+    monkeypatch.setattr(cone_mod, "_BAND_ROWS", band_rows)
     depth = _smooth((26, 30), 2.5, 7, levels=30)
-    np.testing.assert_allclose(relaxed_cone_map(depth, tile=tile), _brute_cone(depth, tile), rtol=1e-6)
+    if tile not in _SEARCH_PATHS_WANT:  # (the same for every band size)
+        _SEARCH_PATHS_WANT[tile] = _brute_cone(depth, tile)
+    for max_ratio in (1.0, 0.05):  # (the definition caps the minimum: brute(cap) = min(cap, brute(1)))
+        np.testing.assert_allclose(relaxed_cone_map(depth, tile=tile, max_ratio=max_ratio),
+                                   np.minimum(max_ratio, _SEARCH_PATHS_WANT[tile]), rtol=1e-6)
+
+
+def test_threads_do_not_change_the_map(monkeypatch):
+    depth = _smooth((70, 45), 2.0, 15, levels=50)
+    threaded = relaxed_cone_map(depth)
+    monkeypatch.setattr(cone_mod, "_threads", lambda: 1)
+    assert np.array_equal(relaxed_cone_map(depth), threaded)
+
+
+@pytest.mark.parametrize("tile", [True, False])
+def test_deep_pyramid_matches_brute_force_on_samples(tile):
+    # 7 pyramid levels, blocks cut by the map's edges (120 x 100), pits that see far: texels
+    # checked against the definition, spread over the map and over the range of ratios
+    depth = _smooth((120, 100), 5.0, 16, levels=400)
+    depth[np.random.default_rng(17).random(depth.shape) < 0.003] = 1.0
+    cone = relaxed_cone_map(depth, tile=tile)
+    order = np.argsort(cone, axis=None, kind="stable")
+    picks = np.concatenate([order[:: order.size // 30], np.random.default_rng(18).choice(order.size, 10)])
+    texels = [divmod(int(i), depth.shape[1]) for i in picks]
+    want = _brute_cone(depth, tile, texels=texels)
+    np.testing.assert_allclose([cone[r, c] for r, c in texels], want, rtol=1e-6)
+    assert (cone < 1).mean() > 0.5 and (want < 0.1).any() and (want > 0.3).any()
 
 
 def test_max_ratio_caps_and_matches_brute_force():

@@ -1,6 +1,6 @@
-"""The relaxed cone map bake against an O(N^2) brute force of its definition (pipeline/cone.py).
+"""The relaxed cone map bake against an O(N^2) brute force of its definition (pipeline/geometry/cone.py).
 
-Definition (module docstring of pipeline.cone): depth texels are solid columns; a ray exits the
+Definition (pipeline.geometry.cone, docs/CONE.md): depth texels are solid columns; a ray exits the
 height field only through a wall from texel a to a deeper 4-neighbour b; the cone ratio of texel
 s is min(max_ratio, min over walls with depth[a] < depth[s] and s's centre on a's side of
 dist_uv(centre of s, wall segment) / (depth[s] - depth[a])), at least half a texel per unit depth.

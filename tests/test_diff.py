@@ -7,9 +7,9 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
+from helpers.assets import bake_once, manifest, rehash, save_manifest
 from parallax.cli import main
 from pipeline.asset.images import read_image, write_exr, write_png
-from test_check import bake_once, manifest, rehash, save_manifest
 
 
 @pytest.fixture(scope="session")
@@ -111,7 +111,7 @@ def test_a_second_real_bake_within_default_tolerances(old, tmp_path_factory, tmp
 
 
 def test_resolution_change_is_reported(old, tmp_path_factory, tmp_path):
-    from pipeline.bake.bake import bake
+    from pipeline.bake import bake
     from pipeline.bake.config import BakeConfig
     m = manifest(old)
     cfg = dict(m["config"])

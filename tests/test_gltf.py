@@ -8,15 +8,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshes import random_rotation, uv_sphere
-from pipeline.errors import UserError
+from helpers.data import mesh_file
+from helpers.meshes import random_rotation, uv_sphere
 from pipeline.asset.gltf import read_glb, write_glb
 from pipeline.asset.images import write_png
+from pipeline.errors import UserError
 from pipeline.geometry.tangents import generate_tangents
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-MIRROR_GLB = DATA / "meshes" / "NormalTangentMirrorTest.glb"
-PLAIN_GLB = DATA / "meshes" / "NormalTangentTest.glb"
+MIRROR_GLB = mesh_file("NormalTangentMirrorTest.glb")
+PLAIN_GLB = mesh_file("NormalTangentTest.glb")
 
 
 @pytest.fixture(scope="module")

@@ -1,15 +1,12 @@
 """Tangent frames against analytic frames, symmetry and Blender's MikkTSpace output."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-from meshes import icosphere_uv, mirrored_quad, mirrored_strip, quad, random_rotation, uv_sphere
+from helpers.data import mesh_file
+from helpers.meshes import icosphere_uv, mirrored_quad, mirrored_strip, quad, random_rotation, uv_sphere
 from pipeline.asset.gltf import read_glb
 from pipeline.geometry.tangents import bitangents, face_tangents, generate_tangents
-
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
 def angles_deg(a, b):
@@ -187,7 +184,7 @@ def test_bad_shapes_raise():
 
 def test_agrees_with_blender_mikktspace_on_normal_tangent_mirror_test():
     # Blender's glTF exporter wrote these tangents with mikktspace.c
-    (prim,) = read_glb(DATA / "meshes" / "NormalTangentMirrorTest.glb")
+    (prim,) = read_glb(mesh_file("NormalTangentMirrorTest.glb"))
     assert prim.tangents is not None and (prim.tangents[:, 3] < 0).sum() == 80
     result = generate_tangents(prim.positions, prim.normals, prim.uvs, prim.faces)
     assert_valid_frames(result)
@@ -202,7 +199,7 @@ def test_agrees_with_blender_mikktspace_on_normal_tangent_mirror_test():
 
 
 def test_runs_on_normal_tangent_test_without_supplied_tangents():
-    (prim,) = read_glb(DATA / "meshes" / "NormalTangentTest.glb")
+    (prim,) = read_glb(mesh_file("NormalTangentTest.glb"))
     assert prim.tangents is None
     result = generate_tangents(prim.positions, prim.normals, prim.uvs, prim.faces)
     assert_valid_frames(result)

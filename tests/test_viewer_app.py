@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from moderngl_window.context.base import BaseKeys
 
+from helpers.viewer import FakeKeys
 from pipeline.asset.images import read_image
 from viewer.app import KEY_HELP, ViewState, apply_action, build_keymap, window_class
 from viewer.context import window_config_instance
@@ -90,14 +91,6 @@ def test_unknown_action_is_refused():
     state = ViewState("pom", RenderSettings(), 0.05)
     with pytest.raises(ValueError):
         apply_action(state, "explode")
-
-
-class FakeKeys(BaseKeys):
-    """Distinct key codes, as a real toolkit's key class has (the headless one has none)."""
-
-
-for _i, _name in enumerate([n for n in dir(BaseKeys) if n.isupper() and not n.startswith("ACTION")]):
-    setattr(FakeKeys, _name, 1000 + _i)
 
 
 def test_keymap_numbers_select_techniques_and_documented_keys_exist():

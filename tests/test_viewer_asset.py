@@ -7,49 +7,22 @@ on the unit plane the asset must look like the texture set on the lecture's plan
 
 import dataclasses
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 from skimage.measure import label, regionprops
 from skimage.metrics import structural_similarity
 
-from pipeline.conventions import SCHEMA, SCHEMA_VERSION, conventions
+from helpers.data import mesh_file
+from helpers.viewer import SCALE_UV, make_asset
 from pipeline.errors import UserError
-from pipeline.asset.gltf import write_glb
-from pipeline.asset.images import write_png
-from pipeline.asset.manifest import write_manifest
 from viewer.camera import OrbitCamera
-from viewer.geometry import grid_mesh
 from viewer.maps import ViewerWarning
+from viewer.offscreen import render_offscreen
 from viewer.procedural import bumps_texture_set
-from viewer.renderer import Renderer, render_offscreen
+from viewer.renderer import Renderer
 from viewer.scene import load_scene, plane_scene
 from viewer.settings import RenderSettings
-
-MESHES = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "meshes"
-SCALE_UV = 0.08
-
-
-def make_asset(folder, size=1.0, tangents=True, normal_y="gl"):
-    """A hand-made asset: a size x size plane (4 x 4 quads) with UVs 0..1 and the bump maps."""
-    folder.mkdir(parents=True, exist_ok=True)
-    maps = bumps_texture_set(96, 3, SCALE_UV, normal_y)  # slopes are scale-free: z and x both scale by size
-    mesh = grid_mesh(4)
-    write_glb(folder / "plane.glb", mesh.positions * size, mesh.normals, mesh.uvs,
-              mesh.tangents if tangents else None, mesh.faces)
-    write_png(folder / "normal.png", maps.normal, bits=16)
-    write_png(folder / "depth.png", maps.depth, bits=16)
-    manifest = {
-        "schema": SCHEMA, "version": SCHEMA_VERSION, "name": "plane", "mesh": "plane.glb",
-        "resolution": [96, 96], "padding": 0,
-        "conventions": conventions(normal_y),
-        "height": {"min": -SCALE_UV * size, "max": 0.0, "units": "object"},
-        "parallax": {"height_scale_uv": SCALE_UV, "uv_per_object_unit": 1.0 / size, "depth_of_zero_height": 0.0},
-        "files": {"mesh": {"path": "plane.glb"}, "normal": {"path": "normal.png"}, "depth": {"path": "depth.png"}},
-    }
-    write_manifest(str(folder), manifest)
-    return maps
 
 
 def ssim(a, b):
@@ -139,7 +112,7 @@ def test_khronos_tangent_test_models_are_lit_consistently(gl_ctx, glb, supplied)
     """Khronos NormalTangent(Mirror)Test: every bump tile must be lit from the light's side. Without
     supplied tangents (generated MikkTSpace) and with mirrored ones (80 vertices w = -1) alike."""
     with pytest.warns(ViewerWarning) as record:
-        scene = load_scene(str(MESHES / glb))
+        scene = load_scene(str(mesh_file(glb)))
     assert any("no TANGENT" in str(w.message) for w in record) != supplied
     if supplied:
         assert (scene.mesh.tangents[:, 3] < 0).sum() == 80

@@ -1,26 +1,22 @@
-"""Beyond the lecture (issue 6): relaxed cone step mapping, soft self-shadows, LOD fade and pixel
+"""Beyond the lecture: relaxed cone step mapping, soft self-shadows, LOD fade and pixel
 depth offset, each measured against analytic ground truth, real data or the displaced reference.
 """
 
 import dataclasses
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from helpers.data import texture_file
 from viewer.compare import compare_scene
 from viewer.maps import load_texture_set, srgb_to_linear
+from viewer.offscreen import render_offscreen
 from viewer.procedural import bumps_texture_set, dome_height, domes_texture_set
-from viewer.renderer import Renderer, render_offscreen
+from viewer.renderer import Renderer
 from viewer.scene import plane_scene
 from viewer.settings import RenderSettings
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-TEXTURES = DATA / "textures"
-BEVY = TEXTURES / "bevy-parallax_example"
-LEARNOPENGL = TEXTURES / "learnopengl"
-GODOT = TEXTURES / "godot-material_testers"
 ANGLES = (0.0, 30.0, 60.0, 75.0)
 
 
@@ -30,8 +26,14 @@ def luminance(color):
 
 
 def bevy_set():
-    return load_texture_set(albedo=BEVY / "cube_color.png", normal=BEVY / "cube_normal.png",
-                            depth=BEVY / "cube_depth.png")
+    return load_texture_set(**{key: texture_file("bevy-parallax_example", f"cube_{name}.png")
+                               for key, name in (("albedo", "color"), ("normal", "normal"), ("depth", "depth"))})
+
+
+def godot_bricks():
+    """Godot's brick set (1000², +Y green, depth): bricks with deep mortar grooves."""
+    return load_texture_set(**{key: texture_file("godot-material_testers", f"texture_bricks{suffix}.jpg")
+                               for key, suffix in (("albedo", ""), ("normal", "_normal"), ("depth", "_depth"))})
 
 
 # --- every new path renders ----------------------------------------------------------------------
@@ -90,7 +92,8 @@ def test_golden_image(gl_ctx, golden_scene, golden, name, changes):
     golden(image, f"viewer_{name}-{'-'.join(parts)}.png")
 
 
-def test_lod_fade_golden(gl_ctx, golden):
+@pytest.mark.parametrize("view", ["shaded", "lod"])
+def test_lod_fade_golden(gl_ctx, golden, view):
     """The bump set repeated 16 times, seen from close above the plane at 75 degrees: the parallax
     fades out towards the back (levels 1.5 .. 3.5; the LOD view too)."""
     from viewer.camera import OrbitCamera
@@ -98,12 +101,12 @@ def test_lod_fade_golden(gl_ctx, golden):
     scene = plane_scene(bumps_texture_set(128, 4, 0.08), 0.08, tiles=16)
     renderer = Renderer(gl_ctx, scene)
     camera = OrbitCamera((0.0, 0.1, 0.0), 0.3, 75.0, 20.0, 60.0)
+    settings = RenderSettings(lod_fade=True, lod_fade_start=1.5, lod_fade_end=3.5, debug_view=view)
     try:
-        for view in ("shaded", "lod"):
-            settings = RenderSettings(lod_fade=True, lod_fade_start=1.5, lod_fade_end=3.5, debug_view=view)
-            golden(render_offscreen(renderer, "pom", camera, (96, 96), settings).color, f"viewer_pom-lod-fade-{view}.png")
+        image = render_offscreen(renderer, "pom", camera, (96, 96), settings).color
     finally:
         renderer.release()
+    golden(image, f"viewer_pom-lod-fade-{view}.png")
 
 
 # --- relaxed cone step mapping: POM's error with at most half its samples -------------------------
@@ -179,9 +182,9 @@ def test_cone_texture_never_widens_the_baked_cone():
 def test_cone_map_cache_and_asset_cone_png(tmp_path, monkeypatch):
     """A baked cone map is cached on disk as a cone.png (read back identically); an asset's own
     cone.png is used as it is."""
-    from test_viewer_asset import make_asset
-
-    from pipeline.geometry.cone import encode_cone, relaxed_cone_map, write_cone_png
+    from helpers.viewer import make_asset
+    from pipeline.asset.cone_png import write_cone_png
+    from pipeline.geometry.cone import encode_cone, relaxed_cone_map
     from viewer import conemap
     from viewer.scene import load_scene
 
@@ -385,12 +388,11 @@ def test_lod_fade_makes_distant_surfaces_cheap_and_plain_normal_mapping(gl_ctx):
 
 
 def test_lod_fade_stops_the_cone_shimmering_at_distance(gl_ctx):
-    """LearnOpenGL bricks repeated 8 times at 70 degrees: the cone search (LOD 0 reads) changes
-    more from frame to frame than normal mapping under a slow orbit (measured +33 %); faded out it
-    is normal mapping, as stable, and reads nothing."""
-    maps = load_texture_set(albedo=LEARNOPENGL / "bricks2.jpg", normal=LEARNOPENGL / "bricks2_normal.jpg",
-                            depth=LEARNOPENGL / "bricks2_disp.jpg", normal_y="dx")
-    scene = plane_scene(maps, 0.1, tiles=8)
+    """Godot bricks repeated 4 times at 70 degrees: the cone search (LOD 0 reads) changes more
+    from frame to frame than normal mapping under a slow orbit (measured +36 %; +23 % with 8
+    repeats, +10 % with 16, where the fine relief is averaged away in the mip chain as well);
+    faded out it is normal mapping, as stable, and reads nothing."""
+    scene = plane_scene(godot_bricks(), 0.1, tiles=4)
     renderer = Renderer(gl_ctx, scene)
     camera = scene.camera(70.0, 20.0, fit=True)
     try:
@@ -437,13 +439,11 @@ def test_depth_offset_on_a_constant_depth_meets_the_sphere_where_the_reference_d
 
 
 def test_depth_offset_follows_the_relief(gl_ctx):
-    """LearnOpenGL bricks (real data) with a sphere pushed into them: with the depth offset the
-    sphere shows in the grooves and hides under the bricks as in `displaced`; the pixels where the
+    """Godot bricks (real data) with a sphere pushed into them: with the depth offset the sphere
+    shows in the grooves and hides under the bricks as in `displaced`; the pixels where the
     reference sees the sphere below the polygon must change, and the mask gets closer to the
-    reference."""
-    maps = load_texture_set(albedo=LEARNOPENGL / "bricks2.jpg", normal=LEARNOPENGL / "bricks2_normal.jpg",
-                            depth=LEARNOPENGL / "bricks2_disp.jpg", normal_y="dx")
-    masks = probe_masks(gl_ctx, plane_scene(maps, 0.1), ("pom", "relief", "cone"))
+    reference (measured: 98 % of those pixels change, 2 % shown wrongly, mismatch down to 3-11 %)."""
+    masks = probe_masks(gl_ctx, plane_scene(godot_bricks(), 0.1), ("pom", "relief", "cone"))
     ref = masks["displaced"]
     print({k: int(v.sum()) for k, v in masks.items()},
           {k: int((masks[k] ^ ref).sum()) for k in masks})

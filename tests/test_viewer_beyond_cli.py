@@ -1,4 +1,4 @@
-"""Issue 6 from the outside: technique variants, the new flags of ``parallax render / compare``,
+"""Beyond the lecture, from the outside: technique variants, the new flags of ``parallax render / compare``,
 the window's new keys.
 
 Separate from test_viewer_beyond.py on purpose: the CLI makes its own GL context, and a program
@@ -70,8 +70,7 @@ def test_render_and_compare_take_the_new_flags(gl_ctx, tmp_path, capsys):
 
 
 def test_window_keys_toggle_the_new_settings():
-    from test_viewer_app import FakeKeys
-
+    from helpers.viewer import FakeKeys
     from viewer.app import KEY_HELP, ViewState, apply_action, build_keymap
 
     keymap = build_keymap(FakeKeys)

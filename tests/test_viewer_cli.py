@@ -85,7 +85,7 @@ def test_view_help(capsys):
     (lambda f, d: ["render", "--depth", f["depth"] + ":a", "--out", str(d / "o.png")], "channel 'a' does not exist"),
     (lambda f, d: ["render", "--out", str(d / "o.png")], "no maps given"),
     (lambda f, d: ["render", str(d / "no-asset"), "--out", str(d / "o.png")], "no such asset"),
-    (lambda f, d: ["render", "--normal", f["normal"], "--angle", "95", "--out", str(d / "o.png")], "front only"),
+    (lambda f, d: ["render", "--normal", f["normal"], "--angle", "95", "--out", str(d / "o.png")], "0 <= angle < 90"),
     (lambda f, d: ["render", "--normal", f["normal"], "--max-layers", "4", "--min-layers", "8",
                    "--out", str(d / "o.png")], "layers"),
     (lambda f, d: ["compare", "--normal", f["normal"], "--angles", "0,x", "--out", str(d / "c")], "--angles"),

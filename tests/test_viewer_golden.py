@@ -7,8 +7,9 @@ deliberate change, then look at the images) with ``PARALLAX_UPDATE_GOLDEN=1 pyte
 
 import pytest
 
+from viewer.offscreen import render_offscreen
 from viewer.procedural import bumps_texture_set
-from viewer.renderer import Renderer, render_offscreen
+from viewer.renderer import Renderer
 from viewer.scene import plane_scene
 from viewer.settings import RenderSettings
 from viewer.techniques import TECHNIQUE_NAMES

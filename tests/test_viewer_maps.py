@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from pipeline.errors import UserError
 from pipeline.asset.images import write_exr, write_png
+from pipeline.errors import UserError
 from viewer.geometry import grid_mesh, plane_mesh, subdivide_mesh
 from viewer.maps import (
     MapSpec,

@@ -3,30 +3,35 @@ texture conventions (depth vs height, green), fidelity against the displaced ref
 """
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from helpers.data import texture_file
+from pipeline.asset.images import read_image, write_png
 from viewer.compare import compare_scene, image_metrics
 from viewer.maps import MaterialMaps, load_texture_set, srgb_to_linear
+from viewer.offscreen import render_offscreen
 from viewer.procedural import bumps_texture_set, texel_uv
-from viewer.renderer import Renderer, render_offscreen
+from viewer.renderer import Renderer
 from viewer.scene import plane_scene
 from viewer.settings import DEBUG_VIEWS, RenderSettings
 from viewer.techniques import TECHNIQUE_NAMES, technique
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-TEXTURES = DATA / "textures"
-GODOT = TEXTURES / "godot-material_testers"
-LEARNOPENGL = TEXTURES / "learnopengl"
-BEVY = TEXTURES / "bevy-parallax_example"
 PARALLAX_TECHNIQUES = ("parallax", "parallax-limited", "steep", "steep-adaptive", "pom", "relief")
 
 
+def godot(name):
+    return texture_file("godot-material_testers", name)
+
+
+def bevy(name):
+    return texture_file("bevy-parallax_example", name)
+
+
 def godot_bricks(**kw):
-    return load_texture_set(albedo=GODOT / "texture_bricks.jpg", normal=GODOT / "texture_bricks_normal.jpg",
-                            depth=GODOT / "texture_bricks_depth.jpg", **kw)
+    return load_texture_set(albedo=godot("texture_bricks.jpg"), normal=godot("texture_bricks_normal.jpg"),
+                            depth=godot("texture_bricks_depth.jpg"), **kw)
 
 
 def luminance(color):
@@ -209,17 +214,20 @@ def lighting_gradient_correlation(gl_ctx, maps):
     return float(np.corrcoef(change[m], d_dv[m])[0, 1])
 
 
-def test_green_convention_of_the_real_sets(gl_ctx):
-    """SOURCES.md: Godot and Bevy are +Y ('gl'); learnopengl bricks2 acts as 'dx' with row 0 = top."""
+def test_green_convention_of_the_real_sets(gl_ctx, tmp_path):
+    """SOURCES.md: Godot and Bevy are +Y ('gl'). A green-down (DirectX) file, here Godot's cheese
+    normal map with green flipped on disk, must be read as 'dx' to light the right way."""
     bricks = godot_bricks()
     assert lighting_gradient_correlation(gl_ctx, bricks) > 0.3
     assert lighting_gradient_correlation(gl_ctx, dataclasses.replace(bricks, normal_y="dx")) < -0.3
-    bevy = load_texture_set(normal=BEVY / "cube_normal.png", depth=BEVY / "cube_depth.png")
-    assert lighting_gradient_correlation(gl_ctx, bevy) > 0.3
-    lo = load_texture_set(normal=LEARNOPENGL / "bricks2_normal.jpg", depth=LEARNOPENGL / "bricks2_disp.jpg",
+    bevy_set = load_texture_set(normal=bevy("cube_normal.png"), depth=bevy("cube_depth.png"))
+    assert lighting_gradient_correlation(gl_ctx, bevy_set) > 0.3
+    rgb = read_image(godot("texture_cheese_normal.png"))[:, :, :3]
+    write_png(tmp_path / "cheese_normal_dx.png", np.dstack([rgb[:, :, 0], 1.0 - rgb[:, :, 1], rgb[:, :, 2]]), bits=8)
+    dx = load_texture_set(normal=tmp_path / "cheese_normal_dx.png", depth=godot("texture_cheese_depth.png"),
                           normal_y="dx")
-    assert lighting_gradient_correlation(gl_ctx, lo) > 0.3
-    assert lighting_gradient_correlation(gl_ctx, dataclasses.replace(lo, normal_y="gl")) < -0.3
+    assert lighting_gradient_correlation(gl_ctx, dx) > 0.3
+    assert lighting_gradient_correlation(gl_ctx, dataclasses.replace(dx, normal_y="gl")) < -0.3
 
 
 def test_procedural_normal_map_agrees_with_its_depth(gl_ctx):
@@ -230,19 +238,34 @@ def test_procedural_normal_map_agrees_with_its_depth(gl_ctx):
 
 # --- awkward real inputs --------------------------------------------------------------------------
 
-# height scales as the sets' own materials use them (Godot heightmap_scale 8 = 0.08, LearnOpenGL 0.1,
-# Bevy's example 0.1)
-@pytest.mark.parametrize("albedo, normal, grey, scale, kind", [
-    (GODOT / "texture_rock_albedo.png", GODOT / "texture_rock_normal.png", GODOT / "texture_rock_depth.png",
+def rgba_depth(tmp_path, grey):
+    """A grey depth map rewritten as RGBA (R = G = B = depth, alpha varying from 0.87 to 1, as
+    exported by painting tools): the depth must come from RGB, not alpha."""
+    depth = read_image(grey)[:, :, 0]
+    alpha = 0.87 + 0.13 * (np.indices(depth.shape).sum(axis=0) % 7) / 6.0
+    path = tmp_path / f"{grey.stem}_rgba.png"
+    write_png(path, np.dstack([depth, depth, depth, alpha]), bits=8)
+    return path
+
+
+# height scales as the sets' own materials use them (Godot heightmap_scale 8 = 0.08, Bevy's example 0.1)
+@pytest.mark.parametrize("texture_set, albedo, normal, grey, scale, kind", [
+    ("godot-material_testers", "texture_rock_albedo.png", "texture_rock_normal.png", "texture_rock_depth.png",
      0.08, "palettised, non-square 1024x666"),
-    (LEARNOPENGL / "toy_box_diffuse.png", LEARNOPENGL / "toy_box_normal.png", LEARNOPENGL / "toy_box_disp.png",
-     0.1, "RGBA depth"),
-    (GODOT / "texture_cheese_albedo.png", GODOT / "texture_cheese_normal.png",
-     GODOT / "texture_cheese_depth.png", 0.08, "8-bit grey depth, 490x490"),
-    (BEVY / "cube_color.png", BEVY / "cube_normal.png", BEVY / "cube_depth.png", 0.1, "albedo 640, maps 348"),
+    ("godot-material_testers", "texture_cheese_albedo.png", "texture_cheese_normal.png",
+     "texture_cheese_depth.png", 0.08, "8-bit grey depth, 490x490"),
+    ("godot-material_testers", "texture_cheese_albedo.png", "texture_cheese_normal.png",
+     "texture_cheese_depth.png", 0.08, "RGBA depth"),
+    ("bevy-parallax_example", "cube_color.png", "cube_normal.png", "cube_depth.png", 0.1, "albedo 640, maps 348"),
 ])
-def test_awkward_real_inputs_render(gl_ctx, albedo, normal, grey, scale, kind):
+def test_awkward_real_inputs_render(gl_ctx, tmp_path, texture_set, albedo, normal, grey, scale, kind):
+    albedo, normal, grey = (texture_file(texture_set, name) for name in (albedo, normal, grey))
+    if kind == "RGBA depth":
+        grey_depth = load_texture_set(depth=grey).depth
+        grey = rgba_depth(tmp_path, grey)
     maps = load_texture_set(albedo=albedo, normal=normal, depth=grey)
+    if kind == "RGBA depth":
+        assert np.abs(maps.depth - grey_depth).max() < 1e-6  # luminance of R = G = B, alpha ignored
     assert maps.depth.shape == maps.normal.shape[:2]
     assert 0.0 <= maps.depth.min() < 0.1 and maps.depth.max() > 0.45, kind
     scene = plane_scene(maps, scale)

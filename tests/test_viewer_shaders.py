@@ -1,15 +1,13 @@
-"""The GLSL include preprocessor, the shader files' documented structure, compile errors."""
+"""The GLSL include preprocessor, programs built from the shader folder, compile errors."""
 
 import re
-from pathlib import Path
 
+import numpy as np
 import pytest
 
 from pipeline.errors import UserError
 from viewer.shaders import build_program, explain_compile_error, preprocess, shader_dir
 from viewer.techniques import TECHNIQUES, technique, technique_names
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def write(root, name, text):
@@ -65,24 +63,49 @@ def test_explain_compile_error_maps_source_numbers():
         "a.frag:12(3): error: x\nb.glsl:4(1): error: y"
 
 
-def test_parallax_file_documents_every_define_and_cites_its_sources():
-    text = (ROOT / "shaders" / "parallax.glsl").read_text()
-    defines = {d for t in TECHNIQUES for d in t.defines if d != "USE_DISPLACEMENT"}
-    header = text.split("\n\n", 1)[0]
-    for define in defines:
-        assert define in header, f"{define} is not documented in the header"
-    for citation in ("Kaneko", "Welsh 2004", "McGuire & McGuire 2005", "Tatarchuk 2006", "Policarpo"):
-        assert citation in text
-    loop_bodies = re.findall(r"for \(int i.*?\n    \}", text, flags=re.DOTALL)
-    assert loop_bodies and all("texture(" not in body for body in loop_bodies)
-    assert "textureGrad" in text
-    assert "USE_DISPLACEMENT" in (ROOT / "shaders" / "surface.vert").read_text()
+def test_every_program_is_compiled_from_the_shader_folder(gl_ctx, tmp_path, monkeypatch):
+    """Every technique's program comes from the GLSL files in the shader folder, none from Python:
+    a copy of the folder renders exactly as the original does, and a syntax error put into the
+    copy's parallax.glsl (which surface.frag includes) or surface.vert makes every technique fail
+    with that file and line named."""
+    import shutil
 
+    from viewer.offscreen import render_offscreen
+    from viewer.procedural import bumps_texture_set
+    from viewer.renderer import Renderer
+    from viewer.scene import plane_scene
 
-def test_no_glsl_in_python_strings():
-    for path in (ROOT / "viewer").glob("*.py"):
-        text = path.read_text()
-        assert "#version 3" not in text and "gl_FragColor" not in text and "void main" not in text, path
+    scene = plane_scene(bumps_texture_set(32, 2, 0.08), 0.08)
+    camera = scene.camera(45.0, fit=True)
+    names = [t.name for t in TECHNIQUES]
+
+    def render_all():
+        renderer = Renderer(gl_ctx, scene, displaced_grid=16)
+        try:
+            return {name: render_offscreen(renderer, name, camera, (32, 32)).color for name in names}
+        finally:
+            renderer.release()
+
+    original = render_all()
+    copy = tmp_path / "shaders"
+    shutil.copytree(shader_dir(), copy)
+    monkeypatch.setenv("PARALLAX_SHADER_DIR", str(copy))
+    copied = render_all()
+    for name in names:
+        assert np.array_equal(copied[name], original[name]), name
+    for broken in ("parallax.glsl", "surface.vert"):
+        text = (copy / broken).read_text()
+        (copy / broken).write_text(text + "\nthis is not glsl;\n")
+        pattern = rf"{re.escape(broken)}:{len(text.splitlines()) + 2}\b"
+        renderer = Renderer(gl_ctx, scene, displaced_grid=16)
+        try:
+            for name in names:
+                with pytest.raises(UserError, match=pattern):
+                    render_offscreen(renderer, name, camera, (32, 32))
+        finally:
+            renderer.release()
+        (copy / broken).write_text(text)
+        assert gl_ctx.error in ("GL_NO_ERROR", "GL_INVALID_OPERATION", "GL_INVALID_VALUE")  # read: cleared
 
 
 def test_technique_names_and_keys():

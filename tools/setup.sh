@@ -1,9 +1,13 @@
 #!/usr/bin/env bash
 # Set up parallax on a fresh Debian/Ubuntu machine with Python 3.11:
-#   - Mesa's EGL + llvmpipe (headless OpenGL for the viewer and its tests), GL/GLU/OpenMP runtimes
+#   - Mesa's EGL + llvmpipe (headless OpenGL for the viewer and its tests), Chromium (headless, to test
+#     parallax batch's report.html), GL/GLU/OpenMP runtimes
 #     that the pymeshlab and OpenImageIO wheels load, Node.js (for the Khronos glTF-Validator);
-#   - a virtual environment .venv with the package (editable) and its test dependencies;
-#   - the Khronos glTF-Validator (npm) under tools/node, used by `parallax check`.
+#   - a virtual environment .venv with the package (editable) and its extras: test (pytest, ruff,
+#     import-linter, hypothesis), viewer (moderngl, scikit-image, matplotlib), bench;
+#   - the Khronos glTF-Validator (npm) under tools/node, used by `parallax check`; three.js (inlined
+#     into the page of `parallax export --engine three`) and @gltf-transform/cli (tests: the GLB
+#     keeps its depth through glTF tooling), both npm devDependencies in tools/package.json.
 # Idempotent; runs as root (CI) or with sudo.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -11,7 +15,7 @@ cd "$(dirname "$0")/.."
 SUDO=""
 if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
 if command -v apt-get >/dev/null 2>&1; then
-  pkgs="libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libglu1-mesa libgomp1 libopengl0 python3-venv"
+  pkgs="libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libglu1-mesa libgomp1 libopengl0 python3-venv chromium"
   command -v node >/dev/null 2>&1 || pkgs="$pkgs nodejs npm"
   missing=""
   for p in $pkgs; do dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"; done
@@ -28,9 +32,9 @@ fi
 "$PY" -c 'import sys; assert sys.version_info >= (3, 11), "parallax needs Python 3.11+"'
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
-.venv/bin/python -m pip install -q -e '.[test]'
+.venv/bin/python -m pip install -q -e '.[test,viewer,bench]'  # everything: the README's two commands
 
 if command -v npm >/dev/null 2>&1 && [ -f tools/package.json ]; then
-  (cd tools && npm install --silent --no-audit --no-fund >/dev/null) || echo "warning: npm install of gltf-validator failed; parallax check will skip it" >&2
+  (cd tools && npm install --silent --no-audit --no-fund >/dev/null) || echo "warning: npm install in tools/ failed; parallax check skips gltf-validator, export --engine three needs three" >&2
 fi
 echo "parallax is set up: .venv/bin/parallax --help"

@@ -20,6 +20,7 @@ L                       light auto-orbit on / off
 arrows                  move the light (left/right: azimuth, up/down: elevation)
 N                       normal map on / off
 C                       discard fragments whose shifted uv leaves [0, 1] on / off
+H                       the high-poly mesh itself (view --high HIGH) / back to the technique
 Space                   reset camera and light
 F12 or P                screenshot (PNG in the current folder)
 mouse drag / scroll     orbit / zoom
@@ -44,6 +45,19 @@ from viewer.techniques import technique as lookup_technique
 KEY_HELP = __doc__[__doc__.index("Keys"):]
 LIGHT_ORBIT_DEG_PER_S = 40.0
 POLAR_LIMIT = 89.0
+PLANAR_COS = 0.9998    # every normal within ~1 deg of the mean: a flat asset, seen from its front only
+FRAME_TIME_SMOOTHING = 0.1  # weight of the newest frame in the HUD's running mean
+
+
+def is_planar(scene):
+    """True for the lecture's plane and for flat assets (all normals within ~1 deg of their mean):
+    surfaces that only have a front, for which the camera's polar angle stays below 90 deg."""
+    if scene.is_plane:
+        return True
+    normals = np.asarray(scene.mesh.normals, dtype=np.float64)
+    mean = normals.mean(axis=0)
+    length = np.linalg.norm(mean)
+    return bool(length > 1e-6 and (normals @ (mean / length)).min() >= PLANAR_COS)
 
 
 @dataclass
@@ -63,6 +77,13 @@ class ViewState:
         Current height scale (UV units), mirrored into ``settings``.
     screenshot_requested : bool
     last_screenshot : str or None
+    high_available : bool
+        A high-poly mesh was given (``view --high``): the H key shows it.
+    show_high : bool
+        Draw the high-poly mesh instead of the technique.
+    frame_ms, draw_ms : float or None
+        Running means of the frame interval and of the surface draw's GPU time (time query;
+        None until measured), shown in the HUD.
     """
 
     technique: str
@@ -74,13 +95,29 @@ class ViewState:
     light_auto: bool = False
     screenshot_requested: bool = False
     last_screenshot: object = None
+    high_available: bool = False
+    show_high: bool = False
+    frame_ms: float | None = None
+    draw_ms: float | None = None
     defaults: dict = field(default_factory=dict)
+
+    def record_times(self, frame_ms=None, draw_ms=None):
+        """Fold one frame's times (ms; None = not measured) into the HUD's running means."""
+        def mean(old, new):
+            if new is None or not np.isfinite(new) or new <= 0.0:
+                return old
+            return new if old is None else old + FRAME_TIME_SMOOTHING * (new - old)
+
+        self.frame_ms = mean(self.frame_ms, frame_ms)
+        self.draw_ms = mean(self.draw_ms, draw_ms)
 
     def status_line(self):
         """The one text line the window shows."""
         s = self.settings
         t = lookup_technique(self.technique)
         parts = [f"[{t.key}] {t.name}", f"scale {self.height_scale:.4f}"]
+        if self.show_high:
+            parts[0] = f"[H] high-poly (was {t.name})"
         if t.layered:
             parts.append(f"layers {s.min_layers}..{s.max_layers}")
         if t.name == "relief":
@@ -98,6 +135,10 @@ class ViewState:
             parts.append("normal map off")
         parts.append(f"cam {self.polar_deg:.0f}/{self.azimuth_deg:.0f} deg")
         parts.append(f"light {s.light_azimuth_deg % 360:.0f}{' auto' if self.light_auto else ''}")
+        if self.frame_ms is not None or self.draw_ms is not None:
+            times = [f"{self.draw_ms:.2f} ms draw" if self.draw_ms is not None else None,
+                     f"{self.frame_ms:.1f} ms frame" if self.frame_ms is not None else None]
+            parts.append(" / ".join(t for t in times if t))
         return "  |  ".join(parts)
 
 
@@ -108,7 +149,7 @@ def apply_action(state, action, scene_discard=True):
     'min_layers_up', 'min_layers_down', 'steps_up', 'steps_down', 'debug_next', 'debug_prev',
     'light_auto', 'light_left', 'light_right', 'light_up', 'light_down', 'normal_map',
     'discard', 'shadows', 'shadow_strength_up', 'shadow_strength_down', 'lod_fade', 'depth_offset',
-    'probe', 'reset', 'screenshot'.
+    'probe', 'high' (only with a high-poly mesh), 'reset', 'screenshot'.
     """
     s = state.settings
     if action.startswith("technique:"):
@@ -156,6 +197,8 @@ def apply_action(state, action, scene_discard=True):
         state.light_auto = False
     elif action == "screenshot":
         state.screenshot_requested = True
+    elif action == "high":
+        state.show_high = state.high_available and not state.show_high
     else:
         raise ValueError(f"unknown action {action!r}")
     return state
@@ -173,7 +216,7 @@ def build_keymap(keys):
         ("D", False, "debug_next"), ("D", True, "debug_prev"),
         ("L", False, "light_auto"), ("LEFT", False, "light_left"), ("RIGHT", False, "light_right"),
         ("UP", False, "light_up"), ("DOWN", False, "light_down"),
-        ("N", False, "normal_map"), ("C", False, "discard"), ("SPACE", False, "reset"),
+        ("N", False, "normal_map"), ("C", False, "discard"), ("SPACE", False, "reset"), ("H", False, "high"),
         ("S", False, "shadows"), ("K", False, "shadow_strength_down"), ("K", True, "shadow_strength_up"),
         ("F", False, "lod_fade"), ("O", False, "depth_offset"), ("B", False, "probe"),
         ("F12", False, "screenshot"), ("P", False, "screenshot"), ("F1", False, "help"),
@@ -246,16 +289,23 @@ class ParallaxWindow(moderngl_window.WindowConfig):
     initial_technique = "pom"
     initial_settings = RenderSettings()
     screenshot_dir = "."
+    high = None  # SurfaceMesh of the high-poly (view --high), drawn while H is on
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         if self.scene is None:
             raise RuntimeError("ParallaxWindow needs a scene: create it with viewer.app.window_class(scene)")
-        self.renderer = Renderer(self.ctx, self.scene)
+        self.renderer = Renderer(self.ctx, self.scene, high=self.high)
+        self.planar = is_planar(self.scene)
+        try:
+            self.timer = self.ctx.query(time=True)
+        except (moderngl.Error, AttributeError):  # no timer queries on this GL: frame interval only
+            self.timer = None
         self.overlay = TextOverlay(self.ctx)
         scale = self.scene.height_scale if self.initial_settings.height_scale is None else self.initial_settings.height_scale
         self.state = ViewState(lookup_technique(self.initial_technique).name,
-                               self.initial_settings.replace(height_scale=scale), scale)
+                               self.initial_settings.replace(height_scale=scale), scale,
+                               high_available=self.high is not None)
         self.state.defaults = {"polar_deg": self.state.polar_deg, "azimuth_deg": 0.0, "zoom": 1.0,
                                "settings": self.state.settings, "height_scale": scale}
         self.keymap = build_keymap(self.wnd.keys)
@@ -275,8 +325,8 @@ class ParallaxWindow(moderngl_window.WindowConfig):
     def on_mouse_drag_event(self, x, y, dx, dy):
         s = self.state
         s.azimuth_deg = (s.azimuth_deg - dx * 0.4) % 360.0
-        limit = POLAR_LIMIT if self.scene.is_plane else 179.0
-        s.polar_deg = float(np.clip(s.polar_deg - dy * 0.4, -limit if not self.scene.is_plane else 0.0, limit))
+        limit = POLAR_LIMIT if self.planar else 179.0
+        s.polar_deg = float(np.clip(s.polar_deg - dy * 0.4, 0.0 if self.planar else -limit, limit))
 
     def on_mouse_scroll_event(self, x_offset, y_offset):
         self.state.zoom = float(np.clip(self.state.zoom * (1.1 ** y_offset), 0.2, 20.0))
@@ -298,7 +348,16 @@ class ParallaxWindow(moderngl_window.WindowConfig):
         fbo.viewport = self.wnd.viewport
         fbo.clear(*BACKGROUND, 1.0, depth=1.0)
         width, height = self.wnd.viewport[2:]
-        self.renderer.draw(s.technique, self.camera(), width / max(height, 1), s.settings)
+        technique = "high" if s.show_high else s.technique
+        settings = s.settings.replace(shadows=False, depth_offset=False, lod_fade=False) if s.show_high else s.settings
+        if self.timer is not None:
+            with self.timer:
+                self.renderer.draw(technique, self.camera(), width / max(height, 1), settings)
+            draw_ms = self.timer.elapsed / 1e6  # ns; waits for this draw, one frame's stall
+        else:
+            draw_ms = None
+            self.renderer.draw(technique, self.camera(), width / max(height, 1), settings)
+        s.record_times(frame_time * 1000.0 if frame_time else None, draw_ms)
         self.overlay.draw(s.status_line() + "   (F1: keys)", (width, height))
         if s.screenshot_requested:
             s.screenshot_requested = False
@@ -323,19 +382,20 @@ class ParallaxWindow(moderngl_window.WindowConfig):
         self.wnd.title = f"parallax view: {self.scene.name}: {self.state.status_line()}"
 
 
-def window_class(scene, technique="pom", settings=None, screenshot_dir="."):
-    """A :class:`ParallaxWindow` subclass bound to one scene (moderngl-window instantiates it)."""
+def window_class(scene, technique="pom", settings=None, screenshot_dir=".", high=None):
+    """A :class:`ParallaxWindow` subclass bound to one scene (moderngl-window instantiates it);
+    ``high``: the high-poly SurfaceMesh the H key shows (:func:`viewer.highpoly.load_high`)."""
     return type("ParallaxView", (ParallaxWindow,), {
         "scene": scene, "initial_technique": lookup_technique(technique).name,
         "initial_settings": settings or RenderSettings(), "screenshot_dir": screenshot_dir,
-        "title": f"parallax view: {scene.name}",
+        "title": f"parallax view: {scene.name}", "high": high,
     })
 
 
-def run_viewer(scene, technique="pom", settings=None, size=(1100, 800), window="pyglet"):
+def run_viewer(scene, technique="pom", settings=None, size=(1100, 800), window="pyglet", high=None):
     """Open the window and run until it is closed. Returns 0."""
     from viewer.context import window_config_instance
 
-    config = window_config_instance(window_class(scene, technique, settings), window=window, size=size)
+    config = window_config_instance(window_class(scene, technique, settings, high=high), window=window, size=size)
     moderngl_window.run_window_config_instance(config)
     return 0

@@ -1,4 +1,12 @@
-"""Every technique against the displaced reference: a labelled grid, a table, JSON and a plot.
+"""Every technique against a reference: a labelled grid, a table, JSON and a plot.
+
+The reference is the high-poly mesh the asset was baked from when there is one (``--high HIGH``,
+checked against the manifest's sha256, or a ``reference`` mesh stored in the asset folder;
+:mod:`viewer.highpoly`), drawn with the same camera and light; every row (``displaced`` among
+them) is then measured against it, all with a flat albedo (the high-poly has no UVs of the maps),
+and the reference has no shadows (rows with shadows are measured against the unshadowed mesh).
+Otherwise it is ``displaced``: the low-poly subdivided and displaced by the depth map, which
+shows how well each technique draws the *maps*, not how close the bake is to the high-poly.
 
 Error metrics (both over the pixels either image covers, on display-encoded sRGB in [0, 1]):
 
@@ -25,13 +33,14 @@ from dataclasses import asdict
 
 import numpy as np
 
+from pipeline.asset.files import atomic_path, atomic_write
 from pipeline.errors import UserError
-
 from viewer.context import standalone_context
-from viewer.renderer import OffscreenTarget, Renderer, frame_time_ms, render_offscreen
+from viewer.offscreen import OffscreenTarget, frame_time_ms, render_offscreen
+from viewer.renderer import Renderer
 from viewer.scene import Scene, load_scene
 from viewer.settings import RenderSettings
-from viewer.techniques import REFERENCE, TECHNIQUE_NAMES, variant
+from viewer.techniques import HIGH, REFERENCE, TECHNIQUE_NAMES, variant
 
 DEFAULT_ANGLES = (0.0, 30.0, 60.0, 75.0)
 GRID_NAME, TABLE_NAME, PLOT_NAME = "compare.png", "compare.json", "error_vs_cost.png"
@@ -61,8 +70,9 @@ def image_metrics(image, reference):
 
 
 def compare_scene(ctx, scene, angles=DEFAULT_ANGLES, size=256, techniques=TECHNIQUE_NAMES, settings=None,
-                  azimuth=0.0, frames=3, displaced_grid=512):
-    """Render every technique at every angle and measure it against ``displaced``.
+                  azimuth=0.0, frames=3, displaced_grid=512, high=None, displaced_triangles=None):
+    """Render every technique at every angle and measure it against the reference (``high`` when
+    a high-poly mesh is given, else ``displaced``).
 
     Parameters
     ----------
@@ -81,23 +91,28 @@ def compare_scene(ctx, scene, angles=DEFAULT_ANGLES, size=256, techniques=TECHNI
         Timed frames per technique and angle (0 = no timing).
     displaced_grid : int
         Quads per side of the reference plane.
+    high : viewer.geometry.SurfaceMesh, optional
+        The high-poly mesh: the reference (technique ``high``, no shadows) instead of ``displaced``.
+    displaced_triangles : int, optional
+        Triangle budget of an asset's displaced mesh (default ``viewer.scene.DISPLACED_TRIANGLES``).
 
     Returns
     -------
     rows : list of dict
         One per (technique or variant, angle): technique (the row's name as given), base (the
         technique), toggles (list), angle, ssim, mae, samples_per_pixel, samples_in, frame_ms,
-        coverage (fraction of the image).
+        coverage (fraction of the image), reference (True for the reference's own row).
     images : dict
         (technique, angle) -> RenderResult.
     """
     settings = settings or RenderSettings()
     names = list(dict.fromkeys(str(t).strip() if not hasattr(t, "name") else t.name for t in techniques))
+    reference_name = HIGH.name if high is not None else REFERENCE
     variants = {name: variant(name) for name in names}
-    if REFERENCE not in names:
-        names.append(REFERENCE)
-        variants[REFERENCE] = variant(REFERENCE)
-    renderer = Renderer(ctx, scene, displaced_grid=displaced_grid)
+    if reference_name not in names:
+        names.append(reference_name)
+        variants[reference_name] = variant(reference_name)
+    renderer = Renderer(ctx, scene, displaced_grid=displaced_grid, high=high, displaced_triangles=displaced_triangles)
     target = OffscreenTarget(ctx, (size, size))
     rows, images = [], {}
     try:
@@ -107,16 +122,17 @@ def compare_scene(ctx, scene, angles=DEFAULT_ANGLES, size=256, techniques=TECHNI
             for name in names:
                 base, toggles = variants[name]
                 row_settings = settings.replace(**toggles) if toggles else settings
-                if row_settings.shadows not in references:
-                    references[row_settings.shadows] = render_offscreen(
-                        renderer, REFERENCE, camera, (size, size), settings.replace(shadows=row_settings.shadows), target)
-                reference = references[row_settings.shadows]
-                result = reference if name == REFERENCE else \
+                shadows = row_settings.shadows and high is None  # the high-poly has no shadow pass
+                if shadows not in references:
+                    references[shadows] = render_offscreen(
+                        renderer, reference_name, camera, (size, size), settings.replace(shadows=shadows), target)
+                reference = references[shadows]
+                result = reference if name == reference_name else \
                     render_offscreen(renderer, base, camera, (size, size), row_settings, target)
                 images[name, float(angle)] = result
                 metrics = image_metrics(result, reference)
                 covered = max(int(result.surface.sum()), 1)
-                if base.displaced:
+                if base.displaced or base.high:
                     samples, where = renderer.vertex_count(base) / covered, "vertex"
                 else:
                     samples, where = result.mean_samples, "fragment"
@@ -127,6 +143,7 @@ def compare_scene(ctx, scene, angles=DEFAULT_ANGLES, size=256, techniques=TECHNI
                     "frame_ms": frame_time_ms(renderer, base, camera, (size, size), row_settings, frames, target)
                     if frames else None,
                     "coverage": float(result.coverage.mean()),
+                    "reference": name == reference_name,
                 })
     finally:
         target.release()
@@ -135,7 +152,8 @@ def compare_scene(ctx, scene, angles=DEFAULT_ANGLES, size=256, techniques=TECHNI
 
 
 def compare(source, out_dir, angles=DEFAULT_ANGLES, size=256, techniques=TECHNIQUE_NAMES, settings=None,
-            azimuth=0.0, frames=3, ctx=None, quiet=False, displaced_grid=512, **scene_options):
+            azimuth=0.0, frames=3, ctx=None, quiet=False, displaced_grid=512, high=None, displaced_triangles=None,
+            **scene_options):
     """The ``parallax compare`` command as a library function (``parallax demo`` calls it).
 
     Parameters
@@ -145,12 +163,16 @@ def compare(source, out_dir, angles=DEFAULT_ANGLES, size=256, techniques=TECHNIQ
         (``albedo``, ``normal``, ``depth``, ``height``, ``normal_y``, ``height_scale``).
     out_dir : str or os.PathLike
         Created if needed; receives ``compare.png``, ``compare.json``, ``error_vs_cost.png``.
-    angles, size, techniques, settings, azimuth, frames, displaced_grid
+    angles, size, techniques, settings, azimuth, frames, displaced_grid, displaced_triangles
         See :func:`compare_scene`.
     ctx : moderngl.Context, optional
         Default: a new standalone context.
     quiet : bool
         No table on stdout.
+    high : str or os.PathLike, optional
+        The high-poly file the asset was baked from (checked against ``inputs.high.sha256``): the
+        reference. Without it, a ``reference`` mesh stored in the asset folder, else ``displaced``
+        (a line on stdout says which, unless ``quiet``; ``metrics.reference`` records it).
 
     Returns
     -------
@@ -159,13 +181,26 @@ def compare(source, out_dir, angles=DEFAULT_ANGLES, size=256, techniques=TECHNIQ
         ``metrics`` (doc of the metrics), ``results`` (rows), ``summary`` (per technique, means
         over the angles), ``files`` (paths written; also as top-level ``grid``, ``table``, ``plot``).
     """
+    from viewer.highpoly import resolve_reference
+
     scene = source if isinstance(source, Scene) else load_scene(source, **scene_options)
+    reference = resolve_reference(scene, high)
+    if reference is not None:
+        scene = flat_albedo_scene(scene)
+        reference_text = f"high: {reference.description}, smooth normals, flat albedo, no shadows"
+    else:
+        reference_text = ("displaced (no --high given and no stored reference mesh in the asset): real "
+                          "geometry and depth; with shadows, shadow-mapped (PCSS)")
+    if not quiet:
+        print(f"reference: {reference_text}")
     os.makedirs(out_dir, exist_ok=True)
     settings = settings or RenderSettings()
     own_ctx = ctx is None
     ctx = ctx or standalone_context()
     try:
-        rows, images = compare_scene(ctx, scene, angles, size, techniques, settings, azimuth, frames, displaced_grid)
+        rows, images = compare_scene(ctx, scene, angles, size, techniques, settings, azimuth, frames, displaced_grid,
+                                     high=reference.mesh if reference is not None else None,
+                                     displaced_triangles=displaced_triangles)
         gl_info = {"renderer": ctx.info.get("GL_RENDERER"), "version": ctx.info.get("GL_VERSION")}
     finally:
         if own_ctx:
@@ -176,7 +211,8 @@ def compare(source, out_dir, angles=DEFAULT_ANGLES, size=256, techniques=TECHNIQ
         "table": os.path.join(out_dir, TABLE_NAME),
         "plot": os.path.join(out_dir, PLOT_NAME),
     }
-    write_grid(files["grid"], images, rows, names, [float(a) for a in angles], scene.name)
+    reference_name = HIGH.name if reference is not None else REFERENCE
+    write_grid(files["grid"], images, rows, names, [float(a) for a in angles], scene.name, reference_name)
     plot_error_vs_cost(files["plot"], rows, scene.name)
     doc = {
         "source": str(source) if not isinstance(source, Scene) and source is not None else scene.name,
@@ -185,23 +221,33 @@ def compare(source, out_dir, angles=DEFAULT_ANGLES, size=256, techniques=TECHNIQ
         "size": int(size), "angles": [float(a) for a in angles], "azimuth": float(azimuth),
         "settings": asdict(settings),
         "gl": gl_info,
-        "metrics": {"ssim": "mean SSIM vs displaced over covered pixels (1 = identical)",
+        "reference": reference_name,
+        "metrics": {"ssim": f"mean SSIM vs {reference_name} over covered pixels (1 = identical)",
                     "mae": "mean |rgb - reference| (sRGB, [0, 1]) over covered pixels",
                     "samples_per_pixel": "depth-map reads per covered pixel (a cone step: one fetch of depth "
                                          "and cone ratio; shadow rays included)",
-                    "reference": "displaced: real geometry and depth; with shadows, shadow-mapped (PCSS)",
+                    "reference": reference_text,
                     "frame_ms": "median frame time with glFinish"},
         "results": rows,
         "summary": summarize(rows),
         "files": files,
         **files,  # also top level: doc["grid"], doc["table"], doc["plot"]
     }
-    with open(files["table"], "w") as f:
-        json.dump(doc, f, indent=2)
-        f.write("\n")
+    atomic_write(files["table"], (json.dumps(doc, indent=2) + "\n").encode("utf-8"))
     if not quiet:
-        print_table(rows, names, [float(a) for a in angles], doc["gl"]["renderer"])
+        print_table(rows, names, [float(a) for a in angles], doc["gl"]["renderer"], reference_name)
     return doc
+
+
+def flat_albedo_scene(scene):
+    """The scene with the default grey albedo (what the high-poly reference is drawn with)."""
+    import dataclasses
+
+    from viewer.maps import DEFAULT_ALBEDO, srgb_to_linear
+
+    albedo = np.full((1, 1, 3), srgb_to_linear(DEFAULT_ALBEDO), np.float32)
+    sources = {**scene.maps.sources, "albedo": "constant (flat, as the high-poly reference)"}
+    return dataclasses.replace(scene, maps=dataclasses.replace(scene.maps, albedo=albedo, sources=sources))
 
 
 def summarize(rows):
@@ -214,12 +260,12 @@ def summarize(rows):
     return out
 
 
-def print_table(rows, names, angles, renderer_name=None):
+def print_table(rows, names, angles, renderer_name=None, reference=REFERENCE):
     """The comparison as a rich table on stdout: SSIM / MAE per angle, mean cost."""
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"techniques vs displaced ({renderer_name or 'GL'})")
+    table = Table(title=f"techniques vs {reference} ({renderer_name or 'GL'})")
     table.add_column("technique")
     for angle in angles:
         table.add_column(f"{angle:g}° SSIM / MAE", justify="right")
@@ -248,7 +294,7 @@ def _font(size):
         return ImageFont.load_default()
 
 
-def write_grid(path, images, rows, names, angles, title=""):
+def write_grid(path, images, rows, names, angles, title="", reference=REFERENCE):
     """A labelled grid: one row per technique, one column per angle, metrics under each cell.
 
     Parameters
@@ -270,7 +316,7 @@ def write_grid(path, images, rows, names, angles, title=""):
     canvas = Image.new("RGB", (label_w + cell_w * len(angles), head_h + cell_h * len(names)), (24, 24, 26))
     draw = ImageDraw.Draw(canvas)
     big, small = _font(16), _font(12)
-    draw.text((6, 4), f"{title}: techniques vs displaced", fill=(235, 235, 235), font=big)
+    draw.text((6, 4), f"{title}: techniques vs {reference}", fill=(235, 235, 235), font=big)
     by = {(r["technique"], r["angle"]): r for r in rows}
     for j, angle in enumerate(angles):
         draw.text((label_w + j * cell_w + 4, 24), f"{angle:g}° from normal", fill=(220, 220, 220), font=big)
@@ -282,9 +328,10 @@ def write_grid(path, images, rows, names, angles, title=""):
             pixels = np.clip(images[name, angle].color * 255.0 + 0.5, 0, 255).astype(np.uint8)
             canvas.paste(Image.fromarray(pixels, "RGB"), (x, y))
             r = by[name, angle]
-            caption = "reference" if name == REFERENCE else f"SSIM {r['ssim']:.3f}  MAE {r['mae']:.3f}"
+            caption = "reference" if name == reference else f"SSIM {r['ssim']:.3f}  MAE {r['mae']:.3f}"
             draw.text((x + 2, y + size + 2), caption, fill=(200, 200, 200), font=small)
-    canvas.save(path)
+    with atomic_path(path) as tmp:
+        canvas.save(tmp)
     return path
 
 
@@ -298,7 +345,9 @@ def plot_error_vs_cost(path, rows, title=""):
     import matplotlib.pyplot as plt
 
     angles = list(dict.fromkeys(r["angle"] for r in rows))
-    names = [n for n in dict.fromkeys(r["technique"] for r in rows) if n != REFERENCE]
+    names = [n for n in dict.fromkeys(r["technique"] for r in rows)
+             if not any(r["technique"] == n and r.get("reference", n == REFERENCE) for r in rows)]
+    reference = next((r["technique"] for r in rows if r.get("reference")), REFERENCE)
     fig, axes = plt.subplots(1, len(angles), figsize=(3.6 * len(angles), 3.8), sharey=True, squeeze=False)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     by = {(r["technique"], r["angle"]): r for r in rows}
@@ -321,9 +370,10 @@ def plot_error_vs_cost(path, rows, title=""):
         ax.set_title(f"{angle:g}° from the normal", fontsize=10)
         ax.set_xlabel("depth samples per pixel")
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("MAE vs displaced (sRGB)")
+    axes[0][0].set_ylabel(f"MAE vs {reference} (sRGB)")
     fig.suptitle(f"{title}: error vs cost", fontsize=11)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
     return path

@@ -2,7 +2,7 @@
 
 What the shader gets (``shaders/parallax.glsl``, ``USE_CONE``) is one RG float texture, bilinear,
 no mipmaps, read at LOD 0: R = depth (white = deep), G = ``e = sqrt(ratio)``, the value
-``cone.png`` stores (``pipeline.cone.encode_cone``; the shader decodes ``ratio = e * e``),
+``cone.png`` stores (``pipeline.geometry.cone.encode_cone``; the shader decodes ``ratio = e * e``),
 min-filtered over 3 x 3 texels (:func:`cone_texture_pixels`), so that the bilinear blend at any
 point is at most the ``e`` of the texel under it: the cone is never wider than the baked one,
 while the depth is the bilinear surface the other techniques show. Ratios are UV units of
@@ -11,9 +11,9 @@ horizontal distance per unit of normalised depth, one per depth texel, row 0 = v
 Sources, in order:
 
 1. the asset's ``cone.png`` (manifest ``files["cone"]``, 16-bit grey), read by
-   :func:`pipeline.cone.read_cone_png`, when its size is the depth map's (else it is ignored with a
+   :func:`pipeline.asset.cone_png.read_cone_png`, when its size is the depth map's (else it is ignored with a
    :class:`~viewer.maps.ViewerWarning` and the map is baked from the depth the viewer shows);
-2. otherwise :func:`pipeline.cone.relaxed_cone_map` of the depth map (``tile`` = the scene repeats),
+2. otherwise :func:`pipeline.geometry.cone.relaxed_cone_map` of the depth map (``tile`` = the scene repeats),
    cached in memory for the process and on disk as a ``cone.png`` under
    ``$PARALLAX_CACHE_DIR/cone/<key>.png`` (default ``$XDG_CACHE_HOME/parallax``, else
    ``~/.cache/parallax``), ``key`` = sha256 of the
@@ -28,7 +28,6 @@ import warnings
 import numpy as np
 
 from pipeline.errors import UserError
-
 from viewer.maps import ViewerWarning
 
 _MEMORY = {}
@@ -67,12 +66,8 @@ def baked_cone_values(depth, tile=True):
     (h, w) float32
         ``encode_cone(relaxed_cone_map(depth, tile=tile))``: the 16-bit grid values in [0, 1].
     """
-    from pipeline.geometry.cone import (
-        encode_cone,
-        read_cone_png,
-        relaxed_cone_map,
-        write_cone_png,
-    )
+    from pipeline.asset.cone_png import read_cone_png, write_cone_png
+    from pipeline.geometry.cone import encode_cone, relaxed_cone_map
 
     key = depth_key(depth, tile)
     if key in _MEMORY:
@@ -93,9 +88,7 @@ def baked_cone_values(depth, tile=True):
         if path:
             try:
                 os.makedirs(folder, exist_ok=True)
-                tmp = f"{path}.{os.getpid()}.tmp.png"
-                write_cone_png(tmp, ratios)
-                os.replace(tmp, path)
+                write_cone_png(path, ratios)  # atomic: a reader never sees half a file
             except OSError:
                 pass
     _MEMORY[key] = values

@@ -10,6 +10,9 @@ import numpy as np
 
 VERTEX_FORMAT = "3f 3f 2f 4f"
 VERTEX_ATTRIBUTES = ("in_position", "in_normal", "in_uv", "in_tangent")
+#: the displaced reference's vertices: the same, then the welded depth and displacement direction
+DISPLACED_FORMAT = VERTEX_FORMAT + " 1f 3f"
+DISPLACED_ATTRIBUTES = VERTEX_ATTRIBUTES + ("in_depth", "in_displace_dir")
 
 
 @dataclass(frozen=True)
@@ -98,7 +101,7 @@ def _flat_patch(xy, faces):
     return SurfaceMesh(positions, normals, uvs, tangents, faces)
 
 
-def _barycentric_pattern(level):
+def barycentric_pattern(level):
     """Barycentric points and local triangles of a triangle split into ``level``^2 triangles.
 
     Points (i, j) with i + j <= level (weights (level - i - j, i, j) / level) are numbered row by
@@ -122,8 +125,8 @@ def subdivide_mesh(mesh, level):
 
     Attributes are interpolated linearly; normals and tangent xyz renormalised; w taken from the
     first corner (all corners of a MikkTSpace triangle share w). Vertices on shared edges are
-    duplicated per triangle, which is harmless: they get the same position and UV, so the same
-    displacement, except across UV seams, where the reference may show hairline cracks.
+    duplicated per triangle; :mod:`viewer.displacement` welds them (and the two sides of a UV
+    seam) so that every copy of a point is displaced alike.
 
     Parameters
     ----------
@@ -139,7 +142,7 @@ def subdivide_mesh(mesh, level):
     level = int(level)
     if level <= 1:
         return mesh
-    bary, local = _barycentric_pattern(level)          # (p, 3), (q, 3)
+    bary, local = barycentric_pattern(level)          # (p, 3), (q, 3)
     f = mesh.faces.astype(np.int64)
 
     def interp(attr):

@@ -21,14 +21,15 @@ Rules (docs/CONVENTIONS.md and the viewer's documented fallbacks):
   a missing or unreadable *file* is a :class:`~pipeline.errors.UserError`.
 """
 
+import os
 import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from pipeline.asset.images import image_info, read_image
 from pipeline.conventions import NORMAL_Y
 from pipeline.errors import UserError
-from pipeline.asset.images import image_info, read_image
 
 CHANNELS = ("r", "g", "b", "a")
 DEFAULT_ALBEDO = 0.75
@@ -108,6 +109,10 @@ def srgb_to_linear(c):
 
 def _read(spec, what):
     spec = MapSpec.parse(spec)
+    head, sep, tail = spec.path.rpartition(":")
+    if spec.channel is None and sep and head and not os.path.exists(spec.path) and os.path.isfile(head):
+        raise UserError(f"--{what}: unknown channel {tail!r} after ':': use FILE:r, FILE:g, FILE:b or FILE:a",
+                        head)
     pixels = read_image(spec.path, channel=spec.channel)
     if not np.all(np.isfinite(pixels)):
         raise UserError(f"{what} map has NaN or infinite values", spec.path)
@@ -140,14 +145,30 @@ def read_normal(spec):
     if spec.channel:
         raise UserError(f"a normal map needs three channels; drop the ':{spec.channel}' selector", spec.path)
     spec, pixels = _read(spec, "normal")
+    return normal_from_pixels(pixels, spec.path, stacklevel=3)
+
+
+def normal_from_pixels(pixels, where, stacklevel=2):
+    """The checks of :func:`read_normal` on decoded pixels (an embedded texture's).
+
+    Parameters
+    ----------
+    pixels : (h, w, c) float32
+    where : str
+        Names the image in messages.
+
+    Returns
+    -------
+    (h, w, 3) float32
+    """
     if pixels.shape[2] < 3:
         raise UserError(f"has {pixels.shape[2]} channel(s); a tangent-space normal map needs RGB "
-                        "(is this a height or depth map?)", spec.path)
+                        "(is this a height or depth map?)", where)
     rgb = np.ascontiguousarray(pixels[:, :, :3], dtype=np.float32)
     if float(rgb[:, :, 2].mean()) < 0.55:
-        warnings.warn(f"{spec.path}: mean blue {rgb[:, :, 2].mean():.2f} is low for a tangent-space "
+        warnings.warn(f"{where}: mean blue {rgb[:, :, 2].mean():.2f} is low for a tangent-space "
                       "normal map (expected mostly > 0.5: z points out of the surface)", ViewerWarning,
-                      stacklevel=2)
+                      stacklevel=stacklevel)
     return rgb
 
 
@@ -159,7 +180,13 @@ def read_albedo(spec):
     (h, w, 3) float32
     """
     spec, pixels = _read(spec, "albedo")
-    if spec.channel or pixels.shape[2] < 3:
+    return albedo_from_pixels(pixels, grey=bool(spec.channel))
+
+
+def albedo_from_pixels(pixels, grey=False):
+    """Decoded sRGB pixels ``(h, w, c)`` -> linear RGB ``(h, w, 3)`` float32; grey (one or two
+    channels, or ``grey``) replicated from the first channel, alpha dropped."""
+    if grey or pixels.shape[2] < 3:
         pixels = np.repeat(pixels[:, :, :1], 3, axis=2)
     return srgb_to_linear(pixels[:, :, :3])
 

@@ -138,7 +138,9 @@ def build_program(ctx, vertex, fragment, defines=()):
         return ctx.program(vertex_shader=vs, fragment_shader=fs)
     except Exception as exc:  # moderngl.Error carries the compiler / linker log
         text = str(exc)
-        which = vs_files if "vertex" in text.lower().split("\n", 1)[0] else fs_files
+        # moderngl's log: "GLSL Compiler failed", a blank line, then the stage ("vertex_shader")
+        stage = next((line for line in text.lower().splitlines() if line.endswith("_shader")), "")
+        which = vs_files if stage.startswith("vertex") else fs_files
         raise UserError(f"shader build failed ({vertex} + {fragment}, defines "
                         f"{sorted(defines) if not hasattr(defines, 'items') else sorted(defines.items())}): "
                         f"{explain_compile_error(text, which)}") from exc

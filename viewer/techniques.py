@@ -33,6 +33,8 @@ class Technique:
         Whether it marches depth layers (min/max layers and the layer keys apply).
     displaced : bool
         The reference: tessellated geometry moved by the depth map, no parallax in the fragment shader.
+    high : bool
+        The high-poly mesh itself (``HIGH``: only with ``--high``), smooth normals, flat albedo.
     description : str
     """
 
@@ -42,6 +44,7 @@ class Technique:
     normal_mapping: bool = True
     layered: bool = False
     displaced: bool = False
+    high: bool = False
     description: str = ""
 
     @property
@@ -76,9 +79,14 @@ TECHNIQUES = (
               description="reference: tessellated surface displaced by the depth map"),
 )
 
+#: the high-poly mesh the asset was baked from, drawn as it is (no maps): the reference a bake is
+#: for. Not a number key and not in 'all': it needs the mesh (``--high``); the window's H key.
+HIGH = Technique("high", -1, (), normal_mapping=False, high=True,
+                 description="the high-poly mesh itself (--high): smooth normals, flat albedo")
+
 TECHNIQUE_NAMES = tuple(t.name for t in TECHNIQUES)
 REFERENCE = "displaced"
-_BY_NAME = {t.name: t for t in TECHNIQUES}
+_BY_NAME = {t.name: t for t in (*TECHNIQUES, HIGH)}
 
 
 def technique(name):

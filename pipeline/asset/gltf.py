@@ -1,21 +1,23 @@
-"""glTF 2.0 reader (GLB and .gltf) and binary GLB writer, own code on numpy + json.
+"""glTF 2.0 reader (GLB and .gltf), own code on numpy + json; the writer is
+:mod:`pipeline.asset.gltf_write` (:func:`write_glb`, importable from here too).
 
 Why our own: trimesh drops the TANGENT attribute, and the bake's output must carry the exact
 MikkTSpace frame the normal map was baked in.
 
 Conventions (``docs/CONVENTIONS.md``): in memory UVs have v up (OpenGL); glTF stores
-v' = 1 - v (origin top-left). This module converts on write and on read; nothing else does.
+v' = 1 - v (origin top-left). This module converts on read, the writer on write; nothing else does.
 TANGENT is (T.x, T.y, T.z, w) with bitangent B = w * cross(N, T).
 
 Spec: https://registry.khronos.org/glTF/specs/2.0/glTF-2.0.html (GLB layout section 4.4,
 accessors 3.6, mesh attributes 3.7.2, node transforms 3.5).
 """
 
+from __future__ import annotations
+
 import base64
 import json
 import os
 import struct
-import tempfile
 import urllib.parse
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,28 +25,13 @@ from typing import Optional
 
 import numpy as np
 
+from pipeline.asset.glb import GLB_MAGIC, parse_container, read_accessor
+from pipeline.asset.gltf_write import write_glb
 from pipeline.errors import UserError
 
-GLB_MAGIC = 0x46546C67          # b"glTF"
-GLB_VERSION = 2
-CHUNK_JSON = 0x4E4F534A         # b"JSON"
-CHUNK_BIN = 0x004E4942          # b"BIN\0"
-GENERATOR = "parallax-bake pipeline/gltf.py"
+__all__ = ["Primitive", "read_glb", "write_glb"]
 
-ARRAY_BUFFER = 34962
-ELEMENT_ARRAY_BUFFER = 34963
-FLOAT, UNSIGNED_INT = 5126, 5125
-LINEAR, LINEAR_MIPMAP_LINEAR, REPEAT = 9729, 9987, 10497
-
-COMPONENT_DTYPES = {
-    5120: np.dtype("<i1"), 5121: np.dtype("<u1"), 5122: np.dtype("<i2"),
-    5123: np.dtype("<u2"), 5125: np.dtype("<u4"), 5126: np.dtype("<f4"),
-}
-TYPE_SIZES = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN = 4, 5, 6
-UNIT_TOLERANCE = 1e-5           # |length - 1| left as is on write (gltf-validator allows ~5e-4)
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-JPEG_SIGNATURE = b"\xff\xd8\xff"
 
 
 @dataclass(frozen=True)
@@ -89,236 +76,14 @@ class Primitive:
     gltf: dict = field(default_factory=dict)
 
 
-# --- writer ---------------------------------------------------------------------------------------
-
-def write_glb(path, positions, normals, uvs, tangents, faces, *, images=None, material=None, extras=None,
-              name="mesh"):
-    """Write one mesh as a binary glTF 2.0 file (GLB), atomically and byte-deterministically.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        Output file (``.glb``); written to a temporary file beside it, then renamed.
-    positions : (n, 3) float
-        Vertex positions, object units.
-    normals : (n, 3) float or None
-        Unit vertex normals (rows off unit length by more than 1e-5 are normalised; zero rows raise).
-    uvs : (n, 2) float or None
-        TEXCOORD_0 in the in-memory convention (v up); stored as v' = 1 - v.
-    tangents : (n, 4) float or None
-        (T.x, T.y, T.z, w): T unit (normalised like normals), w +-1. Needs normals.
-    faces : (m, 3) int
-        Triangles, counter-clockwise; stored as uint32.
-    images : dict[str, bytes], optional
-        Image name -> PNG (or JPEG) bytes, embedded in the binary chunk with one texture each,
-        sorted by name, all using one linear / repeat sampler.
-    material : dict, optional
-        A glTF material object in which texture slots may name an image instead of a texture
-        index: ``{"normalTexture": "normal"}`` or ``{"normalTexture": {"index": "normal",
-        "scale": 1.0}}``, also inside ``pbrMetallicRoughness`` and extensions. Other keys are
-        copied as they are (``extras`` included).
-    extras : dict, optional
-        JSON-serialisable metadata stored as ``asset.extras``.
-    name : str
-        Name of the mesh, its node and (by default) its material.
-
-    Returns
-    -------
-    str
-        ``path``.
-    """
-    path = Path(path)
-    arrays = _checked_mesh_arrays(positions, normals, uvs, tangents, faces)
-    images = dict(images or {})
-    image_names = sorted(images)
-    for image_name in image_names:
-        _image_mime(images[image_name], image_name)
-
-    blob = bytearray()
-    buffer_views, accessors, attributes = [], [], {}
-
-    def add_view(data, target=None):
-        blob.extend(b"\0" * (-len(blob) % 4))
-        view = {"buffer": 0, "byteOffset": len(blob), "byteLength": len(data)}
-        if target is not None:
-            view["target"] = target
-        blob.extend(data)
-        buffer_views.append(view)
-        return len(buffer_views) - 1
-
-    def add_accessor(array, accessor_type, component_type, target, with_bounds=False):
-        view = add_view(np.ascontiguousarray(array).tobytes(), target)
-        accessor = {"bufferView": view, "byteOffset": 0, "componentType": component_type,
-                    "count": int(len(array)), "type": accessor_type}
-        if with_bounds:
-            accessor["min"] = [float(x) for x in array.min(axis=0)]
-            accessor["max"] = [float(x) for x in array.max(axis=0)]
-        accessors.append(accessor)
-        return len(accessors) - 1
-
-    attributes["POSITION"] = add_accessor(arrays["positions"], "VEC3", FLOAT, ARRAY_BUFFER, with_bounds=True)
-    if arrays["normals"] is not None:
-        attributes["NORMAL"] = add_accessor(arrays["normals"], "VEC3", FLOAT, ARRAY_BUFFER)
-    if arrays["tangents"] is not None:
-        attributes["TANGENT"] = add_accessor(arrays["tangents"], "VEC4", FLOAT, ARRAY_BUFFER)
-    if arrays["uvs"] is not None:
-        attributes["TEXCOORD_0"] = add_accessor(arrays["uvs"], "VEC2", FLOAT, ARRAY_BUFFER)
-    indices = add_accessor(arrays["faces"].reshape(-1), "SCALAR", UNSIGNED_INT, ELEMENT_ARRAY_BUFFER)
-
-    primitive = {"attributes": attributes, "indices": indices, "mode": TRIANGLES}
-    doc = {
-        "asset": {"generator": GENERATOR, "version": "2.0"},
-        "scene": 0,
-        "scenes": [{"nodes": [0]}],
-        "nodes": [{"mesh": 0, "name": name}],
-        "meshes": [{"name": name, "primitives": [primitive]}],
-    }
-    if extras is not None:
-        doc["asset"]["extras"] = extras
-    if image_names:
-        doc["images"] = [{"bufferView": add_view(bytes(images[n])), "mimeType": _image_mime(images[n], n), "name": n}
-                         for n in image_names]
-        doc["samplers"] = [{"magFilter": LINEAR, "minFilter": LINEAR_MIPMAP_LINEAR, "wrapS": REPEAT, "wrapT": REPEAT}]
-        doc["textures"] = [{"name": n, "sampler": 0, "source": i} for i, n in enumerate(image_names)]
-    if material is not None:
-        resolved = _resolve_texture_names(material, {n: i for i, n in enumerate(image_names)})
-        resolved.setdefault("name", name)
-        doc["materials"] = [resolved]
-        primitive["material"] = 0
-    blob.extend(b"\0" * (-len(blob) % 4))
-    doc["buffers"] = [{"byteLength": len(blob)}]
-    doc["bufferViews"] = buffer_views
-    doc["accessors"] = accessors
-
-    try:
-        text = json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False, ensure_ascii=False,
-                          default=_json_default)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"material / extras must be JSON-serialisable without NaN: {error}") from error
-    json_bytes = text.encode("utf-8")
-    json_bytes += b" " * (-len(json_bytes) % 4)
-    total = 12 + 8 + len(json_bytes) + 8 + len(blob)
-    data = b"".join([
-        struct.pack("<III", GLB_MAGIC, GLB_VERSION, total),
-        struct.pack("<II", len(json_bytes), CHUNK_JSON), json_bytes,
-        struct.pack("<II", len(blob), CHUNK_BIN), bytes(blob),
-    ])
-    _atomic_write(path, data)
-    return str(path)
-
-
-def _json_default(value):
-    """numpy scalars and arrays in material / extras as plain JSON numbers and lists."""
-    if isinstance(value, (np.generic, np.ndarray)):
-        return value.tolist()
-    raise TypeError(f"{type(value).__name__} is not JSON-serialisable")
-
-
-def _checked_mesh_arrays(positions, normals, uvs, tangents, faces):
-    positions = np.asarray(positions, np.float64)
-    if positions.ndim != 2 or positions.shape[1] != 3 or len(positions) == 0:
-        raise ValueError(f"positions must be (n, 3) with n > 0, not {positions.shape}")
-    if not np.isfinite(positions).all():
-        raise ValueError("positions contain NaN or infinity")
-    n = len(positions)
-    out = {"positions": positions.astype("<f4")}
-    if not np.isfinite(out["positions"]).all():
-        raise ValueError("positions overflow float32")
-    out["normals"] = None if normals is None else _unit_rows(normals, (n, 3), "normals").astype("<f4")
-    out["uvs"] = None
-    if uvs is not None:
-        uvs = np.asarray(uvs, np.float64)
-        if uvs.shape != (n, 2) or not np.isfinite(uvs).all():
-            raise ValueError(f"uvs must be finite ({n}, 2), not {uvs.shape}")
-        flipped = uvs.astype("<f4")
-        flipped[:, 1] = 1.0 - uvs[:, 1]
-        out["uvs"] = flipped
-    out["tangents"] = None
-    if tangents is not None:
-        if normals is None:
-            raise ValueError("tangents need normals (glTF ignores TANGENT without NORMAL)")
-        tangents = np.asarray(tangents, np.float64)
-        if tangents.shape != (n, 4):
-            raise ValueError(f"tangents must be ({n}, 4), not {tangents.shape}")
-        w = tangents[:, 3]
-        if not (np.abs(np.abs(w) - 1.0) <= 1e-3).all():
-            raise ValueError("tangent w must be +1 or -1")
-        xyz = _unit_rows(tangents[:, :3], (n, 3), "tangents")
-        out["tangents"] = np.column_stack([xyz, np.where(w < 0, -1.0, 1.0).astype("<f4")])
-    faces = np.asarray(faces)
-    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0 or not np.issubdtype(faces.dtype, np.integer):
-        raise ValueError(f"faces must be (m, 3) integers with m > 0, not {faces.shape} {faces.dtype}")
-    if len(faces) and (faces.min() < 0 or faces.max() >= n):
-        raise ValueError(f"face indices must be in 0 .. {n - 1}")
-    out["faces"] = faces.astype("<u4")
-    return out
-
-
-def _unit_rows(vectors, shape, what):
-    """Rows as float32 bits: kept where already unit (within 1e-5), normalised otherwise."""
-    vectors = np.asarray(vectors, np.float64)
-    if vectors.shape != shape or not np.isfinite(vectors).all():
-        raise ValueError(f"{what} must be finite {shape}, not {vectors.shape}")
-    as32 = vectors.astype("<f4")
-    length = np.linalg.norm(as32.astype(np.float64), axis=1)
-    if not (length > 1e-12).all():
-        raise ValueError(f"{what} contain zero-length rows")
-    fix = np.abs(length - 1.0) > UNIT_TOLERANCE
-    as32[fix] = (vectors[fix] / np.linalg.norm(vectors[fix], axis=1)[:, None]).astype("<f4")
-    return as32
-
-
-def _image_mime(data, image_name):
-    data = bytes(data[:8])
-    if data.startswith(PNG_SIGNATURE):
-        return "image/png"
-    if data.startswith(JPEG_SIGNATURE):
-        return "image/jpeg"
-    raise ValueError(f"image {image_name!r} is neither PNG nor JPEG")
-
-
-def _resolve_texture_names(value, texture_index, key=""):
-    """Copy of a material with texture references by image name replaced by texture indices."""
-    if isinstance(value, dict):
-        if key == "extras":
-            return value
-        out = {}
-        for k, v in value.items():
-            if k.endswith("Texture") and isinstance(v, str):
-                v = {"index": v}
-            if k.endswith("Texture") and isinstance(v, dict) and isinstance(v.get("index"), str):
-                if v["index"] not in texture_index:
-                    raise ValueError(f"material {k} names image {v['index']!r}, which is not in images "
-                                     f"({', '.join(sorted(texture_index)) or 'none'})")
-                v = dict(v, index=texture_index[v["index"]])
-            out[k] = _resolve_texture_names(v, texture_index, k)
-        return out
-    if isinstance(value, list):
-        return [_resolve_texture_names(v, texture_index, key) for v in value]
-    return value
-
-
-def _atomic_write(path, data):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
-# --- reader ---------------------------------------------------------------------------------------
-
-def read_glb(path):
+def read_glb(path: str | os.PathLike) -> list[Primitive]:
     """Read every triangle primitive of a glTF 2.0 file in world space.
 
     Parameters
     ----------
     path : str or os.PathLike
-        A ``.glb``, or a ``.gltf`` whose buffers are data URIs or files beside it.
+        A ``.glb``, or a ``.gltf`` whose buffers are data URIs or files beside it (a buffer or
+        image URI that leads out of the file's folder is refused).
 
     Returns
     -------
@@ -330,14 +95,15 @@ def read_glb(path):
     ------
     UserError
         Naming the file, when it is malformed: bad magic, truncated chunk, bad JSON, missing or
-        out-of-range accessor / bufferView / buffer, unsupported required extension.
+        out-of-range accessor / bufferView / buffer, unsupported required extension, a URI
+        leaving the file's folder.
     """
     path = Path(path)
     try:
         raw = path.read_bytes()
     except OSError as error:
         raise UserError(f"cannot read glTF file: {error.strerror or error}", path) from error
-    if raw[:4] == b"glTF":
+    if raw[:4] == struct.pack("<I", GLB_MAGIC):
         doc, bin_chunk = _parse_glb(raw, path)
     elif path.suffix.lower() == ".glb" or not raw.lstrip()[:1] == b"{":
         raise UserError(f"bad GLB magic {raw[:4]!r} (expected b'glTF'), and not glTF JSON either", path)
@@ -353,40 +119,13 @@ def read_glb(path):
 
 
 def _parse_glb(raw, path):
-    if len(raw) < 12:
-        raise UserError(f"truncated GLB: {len(raw)} bytes, header needs 12", path)
-    magic, version, length = struct.unpack_from("<III", raw, 0)
-    if magic != GLB_MAGIC:
-        raise UserError("bad GLB magic (not 'glTF')", path)
-    if version != GLB_VERSION:
-        raise UserError(f"GLB version {version} is not supported (only 2)", path)
-    if length > len(raw):
-        raise UserError(f"truncated GLB: header says {length} bytes, file has {len(raw)}", path)
-    chunks, offset = [], 12
-    while offset < length:
-        if offset + 8 > length:
-            raise UserError(f"truncated GLB chunk header at byte {offset}", path)
-        chunk_length, chunk_type = struct.unpack_from("<II", raw, offset)
-        start = offset + 8
-        if start + chunk_length > length:
-            raise UserError(f"truncated GLB chunk at byte {offset}: needs {chunk_length} bytes, "
-                            f"{length - start} left", path)
-        chunks.append((chunk_type, memoryview(raw)[start:start + chunk_length]))
-        offset = start + chunk_length + (-chunk_length % 4)
-    if not chunks or chunks[0][0] != CHUNK_JSON:
-        raise UserError("GLB has no JSON chunk first", path)
-    try:
-        # (some exporters pad with NUL instead of the spec's spaces)
-        doc = json.loads(bytes(chunks[0][1]).rstrip(b"\0 ").decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise UserError(f"bad JSON chunk: {error}", path) from error
-    bin_chunk = chunks[1][1] if len(chunks) > 1 and chunks[1][0] == CHUNK_BIN else None
-    return doc, bin_chunk
+    """JSON document and BIN chunk (memoryview or None) of GLB bytes; strict: raises UserError."""
+    container = parse_container(raw, path, strict=True)
+    return container.gltf, container.binary
 
 
 class _Document:
     """Index-checked access to one parsed glTF document and its buffers."""
-
 
     def __init__(self, doc, bin_chunk, path):
         self.doc, self.bin_chunk, self.path = doc, bin_chunk, path
@@ -402,6 +141,12 @@ class _Document:
 
     def fail(self, message):
         raise UserError(message, self.path)
+
+    def local_file(self, uri, what):
+        """A relative URI as a file beside the glTF file; refused when it leads out of that folder."""
+        from pipeline.asset.folder import confined_path
+
+        return confined_path(self.path.parent, urllib.parse.unquote(uri), what, self.path)
 
     def item(self, kind, index, referrer):
         items = self.doc.get(kind, [])
@@ -419,7 +164,10 @@ class _Document:
                 self.fail(f"buffers[{index}] has no uri and there is no GLB binary chunk for it")
             data = self.bin_chunk
         elif uri.startswith("data:"):
-            header, _, payload = uri.partition(",")
+            header, comma, payload = uri.partition(",")
+            if not comma:
+                self.fail(f"buffers[{index}] data URI has no ',' before its data: write it as "
+                          "data:application/octet-stream;base64,<data>")
             if not header.endswith(";base64"):
                 self.fail(f"buffers[{index}] data URI is not base64")
             try:
@@ -429,7 +177,7 @@ class _Document:
         elif "://" in uri:
             self.fail(f"buffers[{index}] uri {uri!r} is not a local file")
         else:
-            file = self.path.parent / urllib.parse.unquote(uri)
+            file = self.local_file(uri, f"buffers[{index}].uri")
             try:
                 data = memoryview(file.read_bytes())
             except OSError as error:
@@ -450,62 +198,12 @@ class _Document:
         return view, data[start:start + length]
 
     def accessor(self, index, referrer):
-        """Accessor data (count, components): float64 for floats and normalized ints (mapped to
-        [0, 1] / [-1, 1] per spec 3.11), int64 for other ints."""
-        acc = self.item("accessors", index, referrer)
-        where = f"accessors[{index}]"
-        dtype = COMPONENT_DTYPES.get(acc.get("componentType"))
-        width = TYPE_SIZES.get(acc.get("type"))
-        count = acc.get("count")
-        if dtype is None or width is None or not isinstance(count, int) or count < 0:
-            self.fail(f"{where} has a bad componentType / type / count")
-        if "bufferView" in acc:
-            view, data = self.view_bytes(acc["bufferView"], where)
-            stride = view.get("byteStride") or dtype.itemsize * width
-            if stride < dtype.itemsize * width:
-                self.fail(f"bufferViews[{acc['bufferView']}].byteStride {stride} is shorter than an element "
-                          f"of {where} ({dtype.itemsize * width} bytes)")
-            offset = acc.get("byteOffset", 0)
-            needed = offset + (count - 1) * stride + dtype.itemsize * width if count else 0
-            if needed > len(data):
-                self.fail(f"{where} needs {needed} bytes of bufferViews[{acc['bufferView']}], "
-                          f"which has {len(data)}")
-            if count:
-                values = np.ndarray((count, width), dtype, buffer=data, offset=offset,
-                                    strides=(stride, dtype.itemsize)).copy()
-            else:
-                values = np.zeros((0, width), dtype)
-        else:
-            values = np.zeros((count, width), dtype)
-        sparse = acc.get("sparse")
-        if sparse:
-            values = self._apply_sparse(values, sparse, where)
-        if dtype.kind == "f":
-            return values.astype(np.float64)
-        if acc.get("normalized"):
-            scale = float(np.iinfo(dtype).max)
-            return np.maximum(values.astype(np.float64) / scale, -1.0)
-        return values.astype(np.int64)
+        """Accessor data (count, components), :func:`pipeline.asset.glb.read_accessor`.
 
-    def _apply_sparse(self, values, sparse, where):
-        n = sparse.get("count", 0)
-        idx_info, val_info = sparse.get("indices", {}), sparse.get("values", {})
-        idx_dtype = COMPONENT_DTYPES.get(idx_info.get("componentType"))
-        if idx_dtype is None or "bufferView" not in idx_info or "bufferView" not in val_info:
-            self.fail(f"{where} has a malformed sparse block")
-        _, idx_data = self.view_bytes(idx_info["bufferView"], where + ".sparse.indices")
-        _, val_data = self.view_bytes(val_info["bufferView"], where + ".sparse.values")
-        width = values.shape[1]
-        try:
-            idx = np.frombuffer(idx_data, idx_dtype, n, idx_info.get("byteOffset", 0)).astype(np.int64)
-            new = np.frombuffer(val_data, values.dtype, n * width, val_info.get("byteOffset", 0))
-        except ValueError:
-            self.fail(f"{where} sparse data runs past its bufferView")
-        if n and (idx.min() < 0 or idx.max() >= len(values)):
-            self.fail(f"{where} sparse index out of range")
-        values = values.copy()
-        values[idx] = new.reshape(n, width)
-        return values
+        float64 for floats and normalized ints (mapped to [0, 1] / [-1, 1] per spec 3.11), int64
+        for other ints.
+        """
+        return read_accessor(self.doc, index, self.view_bytes, self.fail, referrer)
 
     def texture_bytes(self, texture_info, referrer):
         if not isinstance(texture_info, dict) or "index" not in texture_info:
@@ -524,7 +222,7 @@ class _Document:
             except ValueError:
                 self.fail(f"images[{source}] data URI is not valid base64")
         if uri and "://" not in uri:
-            file = self.path.parent / urllib.parse.unquote(uri)
+            file = self.local_file(uri, f"images[{source}].uri")
             try:
                 return file.read_bytes()
             except OSError as error:

@@ -8,12 +8,12 @@ docs/CONVENTIONS.md). Integer files decode to float32 in [0, 1]; float files (EX
 import hashlib
 import os
 import struct
-import tempfile
 import zlib
 from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.asset.files import atomic_open, atomic_path
 from pipeline.errors import UserError
 
 
@@ -29,6 +29,49 @@ class ImageInfo:
     format: str
     is_float: bool
     palette: bool = False
+
+
+DEFAULT_MAX_TEXELS = 16384 * 16384 * 4  # channel values in one image: a 16384² RGBA map
+
+
+def max_texels():
+    """The most channel values (width x height x channels) an image may hold before it is read:
+    ``PARALLAX_MAX_TEXELS`` from the environment, else :data:`DEFAULT_MAX_TEXELS`."""
+    text = os.environ.get("PARALLAX_MAX_TEXELS", "").strip()
+    if not text:
+        return DEFAULT_MAX_TEXELS
+    try:
+        value = int(float(text))
+    except ValueError:
+        raise UserError(f"PARALLAX_MAX_TEXELS={text!r} is not a number (channel values per image, e.g. "
+                        f"{DEFAULT_MAX_TEXELS})") from None
+    if value < 1:
+        raise UserError(f"PARALLAX_MAX_TEXELS={text!r} must be at least 1")
+    return value
+
+
+def _one_line(text):
+    """OpenImageIO's messages span lines: one line for the CLI's one ``error:`` line."""
+    return " ".join(str(text or "").split())
+
+
+def _last_error(source):
+    """``source.geterror()`` on one line; a damaged file can put bytes that are not UTF-8 into it."""
+    try:
+        return _one_line(source.geterror())
+    except UnicodeDecodeError:
+        return "the file holds damaged header data"
+
+
+def _check_size(spec, path):
+    """Refuse an image whose header promises more pixels than the limit, before reading them."""
+    w, h, c = int(spec.width), int(spec.height), int(spec.nchannels)
+    if w < 1 or h < 1 or c < 1:
+        raise UserError(f"image header gives an empty size ({w} x {h}, {c} channels): the file is damaged", path)
+    limit = max_texels()
+    if w * h * c > limit:
+        raise UserError(f"image is {w} x {h} x {c} channels = {w * h * c} values, more than the limit {limit} "
+                        "(set PARALLAX_MAX_TEXELS to raise it, or give a smaller map)", path)
 
 
 def _oiio():
@@ -52,9 +95,10 @@ def image_info(path):
         raise UserError("file not found", path)
     inp = oiio.ImageInput.open(path)
     if inp is None:
-        raise UserError(f"cannot read image ({oiio.geterror() or 'unknown format'})", path)
+        raise UserError(f"cannot read image ({_last_error(oiio) or 'unknown format'})", path)
     try:
         spec = inp.spec()
+        _check_size(spec, path)
         fmt = inp.format_name()
         bits = spec.get_int_attribute("oiio:BitsPerSample", 0) or spec.format.size() * 8
         palette = spec.get_string_attribute("png:ColorType", "") == "palette" or \
@@ -89,11 +133,15 @@ def read_image(path, channel=None):
     config.attribute("oiio:UnassociatedAlpha", 1)
     inp = oiio.ImageInput.open(path, config)
     if inp is None:
-        raise UserError(f"cannot read image ({oiio.geterror() or 'unknown format'})", path)
+        raise UserError(f"cannot read image ({_last_error(oiio) or 'unknown format'})", path)
     try:
         spec = inp.spec()
+        _check_size(spec, path)
         pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
-        err = inp.geterror()
+        err = _last_error(inp)
+    except MemoryError:
+        raise UserError(f"image ({spec.width} x {spec.height} x {spec.nchannels}) does not fit in memory: "
+                        "give a smaller map", path) from None
     finally:
         inp.close()
     if pixels is None or (err and "truncat" in err.lower()) or (isinstance(pixels, np.ndarray) and pixels.size == 0):
@@ -120,22 +168,19 @@ def _write(path, pixels, typedesc, attrs=()):
     spec.attribute("oiio:UnassociatedAlpha", 1)  # alpha is data: never premultiply
     for key, value in attrs:
         spec.attribute(key, value)
-    folder, base = os.path.split(os.path.abspath(path))
-    ext = os.path.splitext(base)[1]
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=ext, dir=folder)
-    os.close(fd)
+    if os.path.isdir(path):
+        raise UserError("is a folder: give the image file to write, e.g. out.png", path)
     try:
-        out = oiio.ImageOutput.create(tmp)
-        if out is None or not out.open(tmp, spec):
-            raise UserError(f"cannot write image ({oiio.geterror()})", path)
-        ok = out.write_image(pixels)
-        out.close()
-        if not ok:
-            raise UserError(f"cannot write image ({out.geterror()})", path)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        with atomic_path(path) as tmp:
+            out = oiio.ImageOutput.create(tmp)
+            if out is None or not out.open(tmp, spec):
+                raise UserError(f"cannot write image ({_last_error(oiio)})", path)
+            ok = out.write_image(pixels)
+            out.close()
+            if not ok:
+                raise UserError(f"cannot write image ({_last_error(out)})", path)
+    except OSError as exc:
+        raise UserError(f"cannot write image: {exc.strerror or exc}", path) from exc
     return path
 
 
@@ -224,44 +269,37 @@ def write_png_rows(path, height, width, channels, bits, rows, chunk_rows=256):
     digest = hashlib.sha256()
     size = 0
 
-    folder, base = os.path.split(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".png", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            def chunk(kind, data):
-                nonlocal size
-                head = struct.pack(">I", len(data)) + kind
-                crc = struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)) & 0xFFFFFFFF)
-                for part in (head, data, crc):
-                    f.write(part)
-                    digest.update(part)
-                size += len(head) + len(data) + len(crc)
+    with atomic_open(path) as f:
+        def chunk(kind, data):
+            nonlocal size
+            head = struct.pack(">I", len(data)) + kind
+            crc = struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)) & 0xFFFFFFFF)
+            for part in (head, data, crc):
+                f.write(part)
+                digest.update(part)
+            size += len(head) + len(data) + len(crc)
 
-            sig = b"\x89PNG\r\n\x1a\n"
-            f.write(sig)
-            digest.update(sig)
-            size += len(sig)
-            chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, bits, _PNG_COLOR_TYPE[channels], 0, 0, 0))
-            comp = _compressor()
-            above = np.zeros(width * bpp, dtype=np.uint8)  # the row above row 0 is zeros
-            for r0 in range(0, height, chunk_rows):
-                r1 = min(height, r0 + chunk_rows)
-                block = np.asarray(rows(r0, r1))
-                if block.shape[:2] != (r1 - r0, width) or block.size != (r1 - r0) * width * channels:
-                    raise ValueError(f"rows({r0}, {r1}) gave shape {block.shape}")
-                raw = block.astype(dtype, copy=False).reshape(r1 - r0, width * channels).view(np.uint8)
-                lines = np.empty((r1 - r0, 1 + width * bpp), dtype=np.uint8)
-                lines[:, 0] = 2  # filter type UP: each byte minus the byte above it
-                np.subtract(raw[0], above, out=lines[0, 1:])
-                np.subtract(raw[1:], raw[:-1], out=lines[1:, 1:])
-                above = raw[-1].copy()
-                data = comp.compress(lines)
-                if data:
-                    chunk(b"IDAT", data)
-            chunk(b"IDAT", comp.flush())
-            chunk(b"IEND", b"")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        sig = b"\x89PNG\r\n\x1a\n"
+        f.write(sig)
+        digest.update(sig)
+        size += len(sig)
+        chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, bits, _PNG_COLOR_TYPE[channels], 0, 0, 0))
+        comp = _compressor()
+        above = np.zeros(width * bpp, dtype=np.uint8)  # the row above row 0 is zeros
+        for r0 in range(0, height, chunk_rows):
+            r1 = min(height, r0 + chunk_rows)
+            block = np.asarray(rows(r0, r1))
+            if block.shape[:2] != (r1 - r0, width) or block.size != (r1 - r0) * width * channels:
+                raise ValueError(f"rows({r0}, {r1}) gave shape {block.shape}")
+            raw = block.astype(dtype, copy=False).reshape(r1 - r0, width * channels).view(np.uint8)
+            lines = np.empty((r1 - r0, 1 + width * bpp), dtype=np.uint8)
+            lines[:, 0] = 2  # filter type UP: each byte minus the byte above it
+            np.subtract(raw[0], above, out=lines[0, 1:])
+            np.subtract(raw[1:], raw[:-1], out=lines[1:, 1:])
+            above = raw[-1].copy()
+            data = comp.compress(lines)
+            if data:
+                chunk(b"IDAT", data)
+        chunk(b"IDAT", comp.flush())
+        chunk(b"IEND", b"")
     return digest.hexdigest(), size

@@ -1,14 +1,15 @@
 """The asset manifest (``asset.json``): build, write atomically, load and validate.
 
-Schema: docs/ASSET_FORMAT.md. Readers (viewer, check, diff) go through :func:`load_manifest`.
+Schema: docs/ASSET_FORMAT.md. Readers (viewer, check, diff) go through
+:class:`pipeline.asset.folder.AssetFolder`; :func:`load_manifest` and :func:`asset_file` are its thin
+dict-shaped front.
 """
 
 import json
 import os
 import platform
-import tempfile
 
-from pipeline.conventions import SCHEMA, SCHEMA_VERSION
+from pipeline.asset.files import atomic_write
 from pipeline.errors import UserError
 
 MANIFEST_NAME = "asset.json"
@@ -38,11 +39,7 @@ def dumps(manifest):
 def write_manifest(folder, manifest):
     """Write ``asset.json`` into ``folder`` atomically; returns its path."""
     path = os.path.join(folder, MANIFEST_NAME)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=folder)
-    with os.fdopen(fd, "w") as f:
-        f.write(dumps(manifest))
-    os.replace(tmp, path)
-    return path
+    return atomic_write(path, dumps(manifest).encode("utf-8"))
 
 
 def manifest_path(source):
@@ -51,8 +48,8 @@ def manifest_path(source):
     return os.path.join(source, MANIFEST_NAME) if os.path.isdir(source) else source
 
 
-def load_manifest(source):
-    """Load and minimally validate a manifest.
+def load_manifest(source: "str | os.PathLike") -> dict:
+    """Load a manifest and check its schema and version (through :class:`pipeline.asset.folder.AssetFolder`).
 
     Parameters
     ----------
@@ -69,26 +66,24 @@ def load_manifest(source):
     UserError
         Missing, unparsable, unknown schema or version.
     """
-    path = manifest_path(source)
-    if not os.path.isfile(path):
-        raise UserError("no asset.json here: not a baked asset folder", path)
-    try:
-        with open(path) as f:
-            manifest = json.load(f)
-    except (OSError, ValueError) as exc:
-        raise UserError(f"cannot parse manifest ({exc})", path) from exc
-    if not isinstance(manifest, dict) or manifest.get("schema") != SCHEMA:
-        raise UserError(f"not a {SCHEMA} manifest (schema = {manifest.get('schema') if isinstance(manifest, dict) else None!r})", path)
-    if manifest.get("version") != SCHEMA_VERSION:
-        raise UserError(f"unknown manifest version {manifest.get('version')!r} (this tool reads {SCHEMA_VERSION})", path)
-    manifest["_dir"] = os.path.dirname(os.path.abspath(path))
-    return manifest
+    from pipeline.asset.folder import AssetFolder
+
+    asset = AssetFolder(source)
+    return dict(asset.manifest, _dir=str(asset.folder))
 
 
-def asset_file(manifest, key):
-    """Absolute path of the file listed under ``files[key]``."""
+def asset_file(manifest: dict, key: str) -> str:
+    """Absolute path of the file listed under ``files[key]``, confined to the asset folder.
+
+    Raises
+    ------
+    UserError
+        No such entry, or its path leaves the asset folder (absolute, ``..`` or a symlink out).
+    """
+    from pipeline.asset.folder import confined_path
+
     try:
         rel = manifest["files"][key]["path"]
-    except KeyError as exc:
+    except (KeyError, TypeError) as exc:
         raise UserError(f"manifest lists no {key!r} file", manifest_path(manifest["_dir"])) from exc
-    return os.path.join(manifest["_dir"], rel)
+    return str(confined_path(manifest["_dir"], rel, f"files.{key}.path", manifest_path(manifest["_dir"])))

@@ -1,27 +1,50 @@
-"""Low-poly generation backend: pymeshlab's quadric edge-collapse decimation."""
+"""Low-poly generation backends: quadric edge-collapse decimation by pymeshlab (the default) or by
+fast-simplification (Fast-Quadric-Mesh-Simplification; 15-20x faster on million-face scans, within
+a few per cent of pymeshlab's Hausdorff distance to the high-poly: bench/bench_decimate.py,
+docs/PERFORMANCE.md).
+"""
 
 import numpy as np
 
 from pipeline.errors import UserError
 
+DECIMATORS = ("pymeshlab", "fast")
 
-def decimate(positions, faces, target_faces):
+
+def decimate(positions: np.ndarray, faces: np.ndarray, target_faces: int, decimator: str = "pymeshlab"
+             ) -> tuple[np.ndarray, np.ndarray]:
     """Decimate a triangle mesh to about ``target_faces`` faces.
 
-    Quadric edge collapse with boundary and normal preservation (no face flips), optimal
-    vertex placement, then unreferenced vertices removed.
+    Both backends weld exactly coincident vertices first (so seams of split vertices are not
+    kept as borders), keep open borders, and drop vertices no face uses.
 
     Parameters
     ----------
     positions : (n, 3) float
     faces : (m, 3) int
     target_faces : int
+    decimator : {'pymeshlab', 'fast'}
+        'pymeshlab': quadric edge collapse with boundary and normal preservation (no face flips)
+        and optimal vertex placement (about 20 us per input face). 'fast':
+        ``fast_simplification.simplify`` with the border preserved (about 1 us per input face).
 
     Returns
     -------
     positions : (n', 3) float64
     faces : (m', 3) int64
     """
+    if decimator == "fast":
+        out_p, out_f = _fast(positions, faces, target_faces)
+    elif decimator == "pymeshlab":
+        out_p, out_f = _pymeshlab(positions, faces, target_faces)
+    else:
+        raise UserError(f"decimator must be one of {', '.join(DECIMATORS)}, not {decimator!r}")
+    if len(out_f) == 0:
+        raise UserError(f"decimation to {target_faces} faces left an empty mesh")
+    return out_p, out_f
+
+
+def _pymeshlab(positions, faces, target_faces):
     try:
         import pymeshlab
     except ImportError as exc:  # pragma: no cover - required dependency
@@ -37,8 +60,36 @@ def decimate(positions, faces, target_faces):
             planarquadric=True, qualitythr=0.3, autoclean=True)
     ms.meshing_remove_unreferenced_vertices()
     m = ms.current_mesh()
-    out_p = m.vertex_matrix().astype(np.float64)
-    out_f = m.face_matrix().astype(np.int64)
-    if len(out_f) == 0:
-        raise UserError(f"decimation to {target_faces} faces left an empty mesh")
-    return out_p, out_f
+    return m.vertex_matrix().astype(np.float64), m.face_matrix().astype(np.int64)
+
+
+def _fast(positions, faces, target_faces):
+    try:
+        import fast_simplification
+    except ImportError as exc:
+        raise UserError("--decimator fast needs fast-simplification: pip install fast-simplification") from exc
+    positions = np.asarray(positions, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    positions, faces = _weld_exact(positions, faces)
+    if len(faces) > target_faces:
+        positions, faces = fast_simplification.simplify(positions, faces.astype(np.int32),
+                                                        target_count=int(target_faces), preserve_border=True)
+    faces = np.asarray(faces, dtype=np.int64)
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 2] != faces[:, 0])]
+    used = np.zeros(len(positions), dtype=bool)
+    used[faces] = True
+    renumber = np.cumsum(used) - 1
+    return np.asarray(positions, dtype=np.float64)[used], renumber[faces]
+
+
+def _weld_exact(positions, faces):
+    """Merge vertices with identical coordinates (what pymeshlab's remove_duplicate_vertices does)."""
+    order = np.lexsort(positions.T[::-1])
+    sorted_p = positions[order]
+    new = np.ones(len(order), dtype=bool)
+    new[1:] = (sorted_p[1:] != sorted_p[:-1]).any(axis=1)
+    if new.all():
+        return positions, faces
+    group = np.empty(len(order), dtype=np.int64)
+    group[order] = np.cumsum(new) - 1
+    return sorted_p[new], group[faces]

@@ -13,14 +13,19 @@ same corner positions, UVs and normals); only the numbering of OBJ vertices spli
 ``vt``/``vn`` indices may differ (ours: sorted by ``(v, vt, vn)``).
 """
 
-import hashlib
 import os
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Optional
 
 import numpy as np
 
+from pipeline.asset.files import file_sha256
 from pipeline.errors import UserError
+from pipeline.geometry.normals import face_cross
+
+# file_sha256 lives in pipeline.asset.files; re-exported for callers of the old place
+__all__ = ["SUPPORTED", "Mesh", "file_sha256", "load_mesh"]
 
 SUPPORTED = (".obj", ".ply", ".stl", ".off", ".gltf", ".glb")
 
@@ -54,24 +59,22 @@ class Mesh:
     sha256: Optional[str] = None
     info: dict = field(default_factory=dict)
 
+    @cached_property
+    def face_cross(self) -> np.ndarray:
+        """(m, 3) float64 ``(p1 - p0) x (p2 - p0)`` per face (length twice the area), computed once.
+
+        Callers must not modify it in place (it is shared)."""
+        return face_cross(self.positions, self.faces)
+
     @property
-    def triangles(self):
+    def triangles(self) -> np.ndarray:
         """(m, 3, 3) float64 corner positions."""
         return self.positions[self.faces]
 
-    def summary(self):
+    def summary(self) -> dict:
         return {"path": self.path, "sha256": self.sha256, "vertices": int(len(self.positions)),
                 "faces": int(len(self.faces)), "has_normals": self.normals is not None,
                 "has_uvs": self.uvs is not None, **self.info}
-
-
-def file_sha256(path):
-    """SHA-256 hex digest of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _trimesh():
@@ -80,13 +83,23 @@ def _trimesh():
     return trimesh
 
 
-def _load_trimesh(path):
+def _load_trimesh(path, role="mesh"):
     trimesh = _trimesh()
 
     try:
         loaded = trimesh.load(path, process=False)
+    except MemoryError:
+        raise UserError(f"{role} is too large to read into memory ({os.path.getsize(path)} bytes)", path) from None
+    except IndexError as exc:  # a face naming a vertex the file lacks
+        raise UserError(f"{role} has a face that references a vertex the file does not have ({exc}); "
+                        "re-export the mesh", path) from exc
     except Exception as exc:  # trimesh raises many types for bad files
-        raise UserError(f"cannot read mesh ({type(exc).__name__}: {exc})", path) from exc
+        text = str(exc).strip() or "no details"
+        if "bad_alloc" in text:
+            raise UserError(f"{role} declares more data than fits in memory: the file is damaged or its header "
+                            "is wrong", path) from exc
+        raise UserError(f"cannot read {role}: the file is malformed ({type(exc).__name__}: {text[:200]}); "
+                        "re-export it or convert it to PLY or GLB", path) from exc
     if isinstance(loaded, trimesh.Scene):
         if not loaded.geometry:
             raise UserError("the scene holds no geometry (empty mesh)", path)
@@ -105,7 +118,11 @@ def _load_ply_strips(path):
     try:
         ms.load_new_mesh(path)
     except Exception as exc:
-        raise UserError(f"cannot read PLY ({exc})", path) from exc
+        text = str(exc)
+        if "bad_alloc" in text:
+            raise UserError("the PLY declares more data than fits in memory: the file is damaged or its header "
+                            "is wrong", path) from exc
+        raise UserError(f"cannot read PLY ({text[:200]})", path) from exc
     m = ms.current_mesh()
     return m.vertex_matrix().astype(np.float64), m.face_matrix().astype(np.int64)
 
@@ -166,7 +183,10 @@ def _read_obj(path):
     m = len(fl)
     if layout is None or joined.count("/") != 3 * m * slashes or ("//" in joined) != (layout == "v//n"):
         return None
-    idx = np.fromstring(joined.replace("/", " "), sep=" ", dtype=np.int64)
+    try:
+        idx = np.fromstring(joined.replace("/", " "), sep=" ", dtype=np.int64)
+    except ValueError:  # text that is not an index (numpy 2.4 raises where it used to warn)
+        return None
     if idx.size != 3 * m * per_ref or idx.min() < 1:
         return None
     idx = (idx - 1).reshape(m, 3, per_ref)
@@ -256,7 +276,7 @@ def _read_ply(path):
     return positions, rec["i"].astype(np.int64)
 
 
-def load_mesh(path, *, role="mesh"):
+def load_mesh(path: str | os.PathLike, *, role: str = "mesh") -> Mesh:
     """Load a mesh file into a validated :class:`Mesh`.
 
     Scenes (glTF/GLB) are flattened with their node transforms; quads and polygons are
@@ -287,13 +307,29 @@ def load_mesh(path, *, role="mesh"):
     if os.path.getsize(path) == 0:
         raise UserError(f"{role} file is empty", path)
 
+    try:
+        positions, faces, normals, uvs = _read_any(path, ext, role)
+    except MemoryError:
+        raise UserError(f"{role} is too large to read into memory ({os.path.getsize(path)} bytes)", path) from None
+    return _validated(positions, faces, normals, uvs, path, role)
+
+
+def _read_any(path, ext, role):
+    """(positions, faces, normals, uvs) from whichever reader fits the file."""
+    from pipeline.bake.meshfiles import check_mesh_file, diagnose_obj
+
+    check_mesh_file(path, ext, role)
+    if ext in (".glb", ".gltf"):
+        return _read_gltf(path, role)
     normals = uvs = None
     fast = _read_obj(path) if ext == ".obj" else _read_ply(path) if ext == ".ply" else None
+    if fast is None and ext == ".obj":
+        diagnose_obj(path, role)
     if fast is not None and ext == ".ply":
         positions, faces = fast
     elif fast is not None:
         positions, faces, normals, uvs = fast
-    elif isinstance(loaded := _load_trimesh(path), _trimesh().Trimesh) and len(loaded.faces):
+    elif isinstance(loaded := _load_trimesh(path, role), _trimesh().Trimesh) and len(loaded.faces):
         positions = np.asarray(loaded.vertices, dtype=np.float64)
         faces = np.asarray(loaded.faces, dtype=np.int64)
         if "vertex_normals" in loaded._cache.cache:  # supplied by the file, not computed
@@ -303,17 +339,50 @@ def load_mesh(path, *, role="mesh"):
             uvs = np.asarray(uv, dtype=np.float64)
     elif ext == ".ply":
         positions, faces = _load_ply_strips(path)
-    else:
-        positions = np.zeros((0, 3))
+    else:  # points or lines only: keep the vertex count for the message
+        positions = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
         faces = np.zeros((0, 3), dtype=np.int64)
+    return positions, faces, normals, uvs
+
+
+def _read_gltf(path, role):
+    """glTF / GLB through our own parser (index- and size-checked, URIs confined to the file's folder)."""
+    from pipeline.asset.gltf import read_glb
+
+    prims = read_glb(path)
+    if not prims:
+        raise UserError(f"{role} glTF holds no triangle primitives (empty mesh)", path)
+    offsets = np.cumsum([0] + [len(p.positions) for p in prims])
+    positions = np.concatenate([np.asarray(p.positions, np.float64) for p in prims])
+    faces = np.concatenate([np.asarray(p.faces, np.int64) + o for p, o in zip(prims, offsets)])
+    normals = uvs = None
+    if all(p.normals is not None for p in prims):
+        normals = np.concatenate([np.asarray(p.normals, np.float64) for p in prims])
+    if all(p.uvs is not None for p in prims):
+        uvs = np.concatenate([np.asarray(p.uvs, np.float64) for p in prims])
+    return positions, faces, normals, uvs
+
+
+def _validated(positions, faces, normals, uvs, path, role):
+    """The loaded arrays checked and cleaned into a :class:`Mesh`."""
+    from pipeline.bake.meshfiles import MAX_COORDINATE
 
     if len(positions) == 0 or len(faces) == 0:
-        raise UserError(f"{role} is empty: {len(positions)} vertices, {len(faces)} faces", path)
+        hint = ": the file may be truncated, or hold only points or lines" if len(positions) else ""
+        raise UserError(f"{role} is empty: {len(positions)} vertices, {len(faces)} faces{hint}", path)
     if not np.isfinite(positions).all():
-        bad = int((~np.isfinite(positions)).any(axis=1).sum())
-        raise UserError(f"{role} has {bad} vertices with NaN or Inf coordinates", path)
+        bad = np.flatnonzero(~np.isfinite(positions).all(axis=1))
+        raise UserError(f"{role} has {len(bad)} vertices with NaN or Inf coordinates (the first: vertex "
+                        f"{bad[0] + 1})", path)
+    big = np.abs(positions).max(axis=1) > MAX_COORDINATE
+    if big.any():
+        first = int(np.flatnonzero(big)[0])
+        raise UserError(f"{role} vertex {first + 1} has a coordinate beyond +-{MAX_COORDINATE:g} "
+                        f"({np.abs(positions[first]).max():g}): scale the mesh to sensible units", path)
     if faces.min() < 0 or faces.max() >= len(positions):
-        raise UserError(f"{role} has faces that index missing vertices", path)
+        bad = int(np.flatnonzero((faces < 0).any(axis=1) | (faces >= len(positions)).any(axis=1))[0])
+        raise UserError(f"{role} face {bad + 1} references vertex {int(faces[bad].max()) + 1} but the mesh has "
+                        f"{len(positions)} vertices", path)
     if uvs is not None and not np.isfinite(uvs).all():
         uvs = None
     if normals is not None:
@@ -323,85 +392,16 @@ def load_mesh(path, *, role="mesh"):
         else:
             normals = normals / length[:, None]
 
-    area2 = np.linalg.norm(face_cross(positions, faces), axis=1)
+    cross = face_cross(positions, faces)
+    area2 = np.linalg.norm(cross, axis=1)
     scale = float(np.ptp(positions, axis=0).max()) or 1.0
     good = area2 > (1e-12 * scale * scale)
     if not good.any():
         raise UserError(f"{role} has only degenerate (zero-area) faces ({len(faces)} faces)", path)
     info = {"degenerate_faces_dropped": int((~good).sum())}
-    faces = faces[good]
-    return Mesh(positions=positions, faces=faces, normals=normals, uvs=uvs, path=path,
+    if not good.all():
+        faces, cross = faces[good], cross[good]
+    mesh = Mesh(positions=positions, faces=faces, normals=normals, uvs=uvs, path=path,
                 sha256=file_sha256(path), info=info)
-
-
-def face_cross(positions, faces):
-    """``(p1 - p0) x (p2 - p0)`` per face: (m, 3) float64, length twice the area, along the
-    counter-clockwise normal. Same values as ``numpy.cross``, several times faster on big meshes."""
-    positions = np.asarray(positions, dtype=np.float64)
-    p0 = positions[faces[:, 0]]
-    e1 = positions[faces[:, 1]] - p0
-    e2 = positions[faces[:, 2]] - p0
-    out = np.empty_like(e1)
-    out[:, 0] = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
-    out[:, 1] = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
-    out[:, 2] = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    return out
-
-
-def weld_positions(positions, decimals=6):
-    """Group vertices with equal positions (rounded relative to the bounding box).
-
-    Parameters
-    ----------
-    positions : (n, 3) float
-
-    Returns
-    -------
-    group : (n,) int64
-        Index of each vertex's group, 0 .. k-1, numbered in lexicographic (x, y, z) order of
-        the rounded positions.
-    """
-    positions = np.asarray(positions, dtype=np.float64)
-    scale = float(np.ptp(positions, axis=0).max()) or 1.0
-    unit = (positions - positions.min(axis=0)) / scale  # in [0, 1]
-    step = 10.0 ** decimals
-    if decimals <= 6:
-        # rounding to `decimals` digits = rounding unit * 10**decimals to an integer (numpy.round
-        # does exactly that): pack the three integers (< 2**21 each) into one sortable key
-        q = np.rint(unit * step).astype(np.int64)
-        key = (q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2]
-        _, group = np.unique(key, return_inverse=True)
-    else:
-        _, group = np.unique(np.round(unit, decimals), axis=0, return_inverse=True)
-    return group.reshape(-1).astype(np.int64)
-
-
-def smooth_normals(positions, faces, weld=True):
-    """Area-weighted smooth vertex normals, shared across UV seams.
-
-    Parameters
-    ----------
-    positions : (n, 3) float
-    faces : (m, 3) int
-    weld : bool
-        Average over vertices at the same position (so UV-split copies get one normal and rays
-        do not jump across seams).
-
-    Returns
-    -------
-    normals : (n, 3) float64, unit length
-    """
-    positions = np.asarray(positions, dtype=np.float64)
-    faces = np.asarray(faces)
-    fn = face_cross(positions, faces)  # length = 2 * area
-    group = weld_positions(positions) if weld else np.arange(len(positions))
-    k = int(group.max()) + 1
-    # every face's normal added to its three corners' groups, corner 0 of all faces first
-    corner_group = group[faces.T.reshape(-1)]
-    acc = np.stack([np.bincount(corner_group, weights=np.tile(fn[:, j], 3), minlength=k) for j in range(3)], axis=1)
-    normals = acc[group]
-    length = np.linalg.norm(normals, axis=1)
-    fallback = length < 1e-20
-    normals[fallback] = (0.0, 0.0, 1.0)
-    length[fallback] = 1.0
-    return normals / length[:, None]
+    mesh.__dict__["face_cross"] = cross  # computed here anyway: the cached property's value
+    return mesh

@@ -4,10 +4,13 @@ Two ways in, same answers:
 
 * **direct** (default): Embree's C API through ``ctypes``, using the ``libembree4`` that the
   ``embreex`` wheel ships. The high-poly's arrays are shared with Embree (no copy), the BVH is
-  built by Embree's own threads, and rays go in coherent 16-ray packets (``rtcIntersect16``),
-  one ``ctypes`` call per packet; ``ctypes`` releases the GIL during each call, so one Python
-  thread per core traces in parallel. The library's major version and the packet layout are
-  checked once per process on a one-triangle scene before the backend is used.
+  built by Embree's own threads, and rays go in coherent 16-ray packets (``rtcIntersect16``).
+  A compiled loop (:mod:`pipeline.bake.rays_kernel`, numba) calls Embree on every packet of a
+  batch without the GIL, so one Python thread per core traces at Embree's own rate (the
+  interpreter, calling packet by packet through ``ctypes``, halved it and held the GIL between
+  calls: ``PARALLAX_RAYS=ctypes`` still does that, and does where numba is missing). The
+  library's major version and the packet layout are checked once per process on a one-triangle
+  scene before the backend is used.
 * **embreex**: the ``embreex`` extension's ``EmbreeScene.run`` (one ray at a time), used when
   the library cannot be found or fails the check (e.g. a future layout change).
 
@@ -45,14 +48,25 @@ _RTC_SCENE_FLAG_ROBUST = 1 << 2
 _RTC_DEVICE_PROPERTY_VERSION_MAJOR = 1
 
 _library = None  # the checked ctypes library, False once it failed
+_INIT_LOCK = threading.RLock()
+_kernel = None  # the compiled packet kernels (pipeline.bake.rays_kernel), False where numba is missing
 
 
-def available_cpus():
-    """Cores this process may run on (its CPU affinity where the OS tells, else all)."""
+THREADS_ENV = "PARALLAX_THREADS"
+"""Environment variable capping the bake's threads (``parallax batch`` sets it on its workers so
+that several bakes share the cores without oversubscribing them)."""
+
+
+def available_cpus() -> int:
+    """Cores this process may run on (its CPU affinity where the OS tells, else all), capped by
+    ``$PARALLAX_THREADS`` when that is a positive integer.
+    """
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        cores = max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):
-        return os.cpu_count() or 1
+        cores = os.cpu_count() or 1
+    cap = os.environ.get(THREADS_ENV, "").strip()
+    return min(cores, int(cap)) if cap.isdigit() and int(cap) > 0 else cores
 
 
 class RayScene:
@@ -70,7 +84,8 @@ class RayScene:
         None: 'direct' when the Embree library passes its check, else 'embreex'.
     """
 
-    def __init__(self, positions, faces, threads=None, batch=BATCH, backend=None):
+    def __init__(self, positions: np.ndarray, faces: np.ndarray, threads: int | None = None, batch: int = BATCH,
+                 backend: str | None = None) -> None:
         self.threads = threads or available_cpus()
         self.batch = int(batch)
         self.n_faces = len(faces)
@@ -82,7 +97,9 @@ class RayScene:
         self._impl = _DirectScene(lib, positions, faces) if lib is not None else _EmbreexScene(positions, faces)
         self.backend = "direct" if lib is not None else "embreex"
 
-    def intersect(self, origins, directions, tfar, groups=None, threads=None):
+    def intersect(self, origins: np.ndarray, directions: np.ndarray, tfar: np.ndarray | float,
+                  groups: np.ndarray | None = None, threads: int | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Nearest hit of each ray with ``0 <= t <= tfar``.
 
         Parameters
@@ -114,7 +131,47 @@ class RayScene:
         o = np.asarray(origins, dtype=np.float32).T  # (3, k) planes: views of planar callers' data
         d = np.asarray(directions, dtype=np.float32).T
         tf = np.broadcast_to(np.asarray(tfar, dtype=np.float32), (k,))
-        tf_in = tf
+        threads = self.threads if threads is None else threads
+        kernel = _compiled_kernel() if self.backend == "direct" else None
+        if kernel is not None:
+            t, prim, uv = self._intersect_compiled(kernel, o, d, tf, groups, threads)
+        else:
+            t, prim, uv = self._intersect_python(o, d, tf, groups, threads)
+        cast = int(np.count_nonzero(tf >= 0))
+        with self._lock:
+            self.rays_cast += cast  # rays with tfar < 0 are empty segments (packet padding)
+        return t, prim, uv.T
+
+    def _intersect_compiled(self, kernel, o, d, tf, groups, threads):
+        """Packing, tracing and unpacking in compiled code (pipeline.bake.rays_kernel), no GIL."""
+        k = len(tf)
+        lane = np.arange(k, dtype=np.int64) if groups is None else packet_lanes(groups, k)
+        n = (int(lane[-1]) + 16) // 16 * 16 if k else 0
+        slots = np.full(n, -1, dtype=np.int64)  # the ray in each lane slot (-1: an empty lane)
+        slots[lane] = np.arange(k)
+        t = np.empty(k, dtype=np.float32)
+        prim = np.empty(k, dtype=np.int64)
+        uv = np.empty((2, k), dtype=np.float32)
+        impl = self._impl
+        step = max(16, self.batch - self.batch % 16)
+
+        def run(s):
+            packet = _aligned(_PACKET_BYTES).view(np.float32).reshape(_ROWS, 16)
+            kernel.trace_slots(impl.lib.intersect16_address, impl._valid.ctypes.data, impl.scene, packet,
+                               o, d, tf, slots, s, min(n, s + step), t, prim, uv)
+
+        starts = range(0, n, step)
+        if threads > 1 and n > step:
+            with ThreadPoolExecutor(threads) as pool:
+                list(pool.map(run, starts))
+        else:
+            for s in starts:
+                run(s)
+        return t, prim, uv
+
+    def _intersect_python(self, o, d, tf, groups, threads):
+        """Packets packed by numpy and called one by one through ctypes (or embreex's own loop)."""
+        k = len(tf)
         lane = None
         if groups is not None:
             # every group starts a packet: rays into padded lane order (empty lanes: tfar -1 < tnear)
@@ -136,7 +193,6 @@ class RayScene:
             self._impl.trace(o[:, s:e], d[:, s:e], tf[s:e], t[s:e], prim[s:e], uv[:, s:e])
 
         starts = range(0, n, step)
-        threads = self.threads if threads is None else threads
         if threads > 1 and n > step:
             with ThreadPoolExecutor(threads) as pool:  # the tracing calls release the GIL
                 list(pool.map(run, starts))
@@ -149,13 +205,10 @@ class RayScene:
         miss = prim < 0
         t[miss] = np.inf
         uv[:, miss] = 0.0
-        cast = int(np.count_nonzero(tf_in >= 0))
-        with self._lock:
-            self.rays_cast += cast  # rays with tfar < 0 are empty segments (packet padding)
-        return t, prim, uv.T
+        return t, prim, uv
 
 
-def packet_lanes(groups, k):
+def packet_lanes(groups: np.ndarray | None, k: int) -> np.ndarray:
     """Lane of each ray when every group starts on a 16-lane packet boundary.
 
     Parameters
@@ -223,8 +276,8 @@ class _DirectScene:
         ints[:, _ID:_FLAGS + 1, :] = 0
         ints[:, _GEOM, :] = _INVALID
         ints[:, _INST, :] = _INVALID
-        # one call per packet; map() over prebuilt pointer objects keeps the Python cost per call
-        # at ~0.3 us (a quarter of the 16 rays' traversal)
+        # one ctypes call per packet; map() over prebuilt pointer objects keeps the Python cost per
+        # call at ~0.3 us (about the 16 rays' traversal), under the GIL
         base = buf.ctypes.data
         packets = map(ctypes.c_void_p, range(base, base + npk * _PACKET_BYTES, _PACKET_BYTES))
         for _ in map(self.lib.intersect16, repeat(self._valid_ptr, npk), repeat(self.scene_ptr, npk),
@@ -298,6 +351,7 @@ def _load(path):
     # the per-packet call without argument conversion: every argument is a c_void_p or None
     lib.intersect16 = lib["rtcIntersect16"]
     lib.intersect16.restype = None
+    lib.intersect16_address = ctypes.cast(lib["rtcIntersect16"], ctypes.c_void_p).value
     lib.device = lib.rtcNewDevice(None)
     if not lib.device or lib.rtcGetDeviceProperty(lib.device, _RTC_DEVICE_PROPERTY_VERSION_MAJOR) != 4:
         return None
@@ -321,23 +375,63 @@ def _self_test(lib):
     ok = (np.array_equal(prim >= 0, inside) and np.allclose(t[inside], 4.0, atol=1e-5)
           and np.allclose(uv[0, inside], x[inside], atol=1e-5) and np.allclose(uv[1, inside], 0.2, atol=1e-5)
           and (prim[inside] == 0).all())
+    if ok:
+        _check_compiled(scene, o, d, tfar, t, prim, uv)
     return ok
+
+
+def _check_compiled(scene, o, d, tfar, t, prim, uv):
+    """The compiled kernel gives the ctypes path's answers to the bit, or it is not used."""
+    global _kernel
+    kernel = _compiled_kernel()
+    if kernel is None:
+        return
+    k = len(tfar)
+    slots = np.full((k + 15) // 16 * 16, -1, dtype=np.int64)
+    slots[:k] = np.arange(k)
+    t2, prim2, uv2 = np.empty(k, np.float32), np.empty(k, np.int64), np.empty((2, k), np.float32)
+    packet = _aligned(_PACKET_BYTES).view(np.float32).reshape(_ROWS, 16)
+    kernel.trace_slots(scene.lib.intersect16_address, scene._valid.ctypes.data, scene.scene, packet,
+                       o, d, tfar, slots, 0, len(slots), t2, prim2, uv2)
+    hit = prim >= 0
+    if not (np.array_equal(prim2, np.where(hit, prim, -1)) and np.array_equal(t2[hit], t[hit])
+            and np.isinf(t2[~hit]).all() and np.array_equal(uv2[:, hit], uv[:, hit])):
+        _kernel = False
+
+
+def _compiled_kernel():
+    """The compiled packet kernels (module), or None: then packets are packed by numpy and called
+    one by one through ctypes (``PARALLAX_RAYS=ctypes``, or numba missing)."""
+    global _kernel
+    if _kernel is None:
+        found = False
+        if os.environ.get("PARALLAX_RAYS", "") != "ctypes":
+            try:
+                from pipeline.bake import rays_kernel
+            except ImportError:
+                pass
+            else:
+                found = rays_kernel
+        _kernel = found
+    return _kernel or None
 
 
 def _direct_library():
     """The checked Embree 4 library, or None (then embreex's own binding is used)."""
     global _library
-    if _library is None:
-        _library = False
-        if os.environ.get("PARALLAX_RAYS", "") != "embreex":
-            for path in _library_candidates():
-                try:
-                    lib = _load(path)
-                    if lib is not None and _self_test(lib):
-                        _library = lib
-                        break
-                except (OSError, AttributeError, ValueError):
-                    continue
+    with _INIT_LOCK:  # the kernels may be loading on a background thread (pipeline.bake.kernels)
+        if _library is None:
+            found = False
+            if os.environ.get("PARALLAX_RAYS", "") != "embreex":
+                for path in _library_candidates():
+                    try:
+                        lib = _load(path)
+                        if lib is not None and _self_test(lib):
+                            found = lib
+                            break
+                    except (OSError, AttributeError, ValueError):
+                        continue
+            _library = found
     return _library or None
 
 

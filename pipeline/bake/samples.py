@@ -6,8 +6,11 @@ u = (x + 1) / 2, v = (y + 1) / 2.
 """
 
 import os
+from collections.abc import Callable
 
 import numpy as np
+
+from pipeline.asset.files import atomic_open, atomic_write
 
 BRICK_W, BRICK_H = 0.25, 0.125     # brick pitch (object units): 8 columns x 16 courses
 MORTAR = 0.012                     # half-width of the mortar joint
@@ -15,7 +18,7 @@ GROOVE = 0.035                     # mortar depth below the brick faces
 BEVEL = 0.02                       # width of the rounded brick edge
 
 
-def brick_wall_height(x, y):
+def brick_wall_height(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Height (object units, + towards the viewer, z) of the brick wall at (x, y).
 
     Bricks in running bond: faces at height 0 with a gentle deterministic undulation
@@ -46,7 +49,7 @@ def brick_wall_height(x, y):
     return -GROOVE + profile * (GROOVE + undulation)
 
 
-def grid_mesh(n, height_fn):
+def grid_mesh(n: int, height_fn: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """A displaced (n x n)-vertex grid over [-1, 1]², 2 (n-1)² faces, CCW seen from +z.
 
     Returns
@@ -65,7 +68,7 @@ def grid_mesh(n, height_fn):
     return positions, faces.astype(np.int64)
 
 
-def plane_obj_text():
+def plane_obj_text() -> str:
     """The lecture's low-poly: a 2 x 2 plane of 6 vertices (two unshared triangles) with UVs."""
     corners = [(-1, -1), (1, -1), (1, 1), (-1, -1), (1, 1), (-1, 1)]
     lines = ["# parallax sample: 6-vertex plane, z = 0, u = (x+1)/2, v = (y+1)/2, normal +z"]
@@ -76,7 +79,7 @@ def plane_obj_text():
     return "\n".join(lines) + "\n"
 
 
-def write_ply(path, positions, faces):
+def write_ply(path: str, positions: np.ndarray, faces: np.ndarray) -> str:
     """Binary little-endian PLY (float32 xyz, uint8 count + int32 indices), deterministic, atomic."""
     header = ("ply\nformat binary_little_endian 1.0\ncomment parallax sample asset\n"
               f"element vertex {len(positions)}\nproperty float x\nproperty float y\nproperty float z\n"
@@ -84,21 +87,19 @@ def write_ply(path, positions, faces):
     rec = np.zeros(len(faces), dtype=[("n", "u1"), ("i", "<i4", (3,))])
     rec["n"] = 3
     rec["i"] = faces
-    tmp = f"{path}.tmp"
-    with open(tmp, "wb") as f:
+    with atomic_open(path, "wb") as f:
         f.write(header.encode("ascii"))
         f.write(np.asarray(positions, dtype="<f4").tobytes())
         f.write(rec.tobytes())
-    os.replace(tmp, path)
     return path
 
 
-def sample_dir():
-    """``sample_assets/`` of the checkout."""
-    return os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "sample_assets")
+def sample_dir() -> str:
+    """``sample_assets/`` at the top of the checkout (this file is ``pipeline/bake/samples.py``)."""
+    return os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "sample_assets")
 
 
-def ensure_sample_assets(folder=None, n=401):
+def ensure_sample_assets(folder: str | None = None, n: int = 401) -> tuple[str, str]:
     """Make (if missing) ``brick_wall_high.ply`` (n x n grid, 2 (n-1)² faces: 320,000 for n = 401)
     and ``plane_low.obj`` in ``folder``. Deterministic: same bytes every time.
 
@@ -115,6 +116,5 @@ def ensure_sample_assets(folder=None, n=401):
         positions, faces = grid_mesh(n, brick_wall_height)
         write_ply(high, positions, faces)
     if not os.path.exists(low):
-        with open(low, "w") as f:
-            f.write(plane_obj_text())
+        atomic_write(low, plane_obj_text().encode("ascii"))
     return high, low

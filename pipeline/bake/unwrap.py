@@ -1,11 +1,34 @@
-"""UV unwrapping backend (xatlas) and UV validation."""
+"""UV unwrapping backend (xatlas) and UV validation.
+
+The atlas options are chosen for the map's resolution (measurements in docs/BAKING.md):
+
+* xatlas chooses the scale itself (``texels_per_unit = 0`` with ``resolution`` set): a fixed
+  scale that fills half the atlas left two thirds of the texture empty.
+* Charts are packed on an atlas of at most ``PACK_RESOLUTION`` texels a side, the gap between
+  charts scaled to it, and the UVs normalised to [0, 1]: packing time grows with the atlas area
+  (1.3 s at 2048 vs 0.3 s at 1024 for 2000 faces) and the coverage is the same or better.
+* Charts are uncapped on meshes of up to ``UNCAPPED_FACES`` faces (fewer, larger charts: covered
+  texels 0.60 instead of 0.46 on the teapot) and capped at 2 % of the surface above (xatlas
+  takes 97 s uncapped on 100k faces).
+* ``quality='best'`` packs several candidates (two packing resolutions, brute-force placement
+  where it is affordable) and keeps the one that covers most texel centres.
+"""
+
+import time
 
 import numpy as np
 
 from pipeline.errors import UserError
 
+PACK_RESOLUTION = 1024   # largest atlas xatlas packs on; its UVs are normalised to any map size
+UNCAPPED_FACES = 20000   # above this face count charts are capped (auto cap) to keep xatlas fast
+AUTO_CHART_CAP = 0.02    # the cap then, a fraction of the surface area
+BRUTE_FORCE_FACES = 5000 # 'best' tries brute-force packing (every position) up to this face count
+SCORE_RESOLUTION = 1024  # covered texels are counted on a map of at most this size (the bake
+                         # counts them again at its own resolution: stats.coverage)
 
-def uv_valid(uvs, faces, tol=1e-4):
+
+def uv_valid(uvs: np.ndarray | None, faces: np.ndarray, tol: float = 1e-4) -> tuple[bool, str]:
     """Whether UVs can be baked into: finite, within [0, 1], and not mostly degenerate.
 
     Parameters
@@ -35,7 +58,32 @@ def uv_valid(uvs, faces, tol=1e-4):
     return True, ""
 
 
-def unwrap(positions, faces, normals, resolution, max_chart_area=0.02, pack_padding=None):
+def default_chart_cap(n_faces: int) -> float:
+    """The chart area cap (fraction of the surface, 0 = none) used when none is given."""
+    return 0.0 if n_faces <= UNCAPPED_FACES else AUTO_CHART_CAP
+
+
+def covered_fraction(uvs: np.ndarray, faces: np.ndarray, resolution: int) -> float:
+    """Fraction of a ``resolution``² map's texel centres that a face covers.
+
+    Parameters
+    ----------
+    uvs : (n, 2) float
+        OpenGL origin, [0, 1].
+    faces : (m, 3) int
+    resolution : int
+    """
+    from pipeline.geometry.raster import rasterize
+
+    idx, _, _ = rasterize(np.asarray(uvs, np.float64)[faces], resolution, resolution)
+    hit = np.zeros(resolution * resolution, dtype=bool)
+    hit[idx] = True
+    return float(np.count_nonzero(hit)) / float(resolution * resolution)
+
+
+def unwrap(positions: np.ndarray, faces: np.ndarray, normals: np.ndarray, resolution: int,
+           max_chart_area: float | None = None, pack_padding: int | None = None, quality: str = "fast"
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
     """Unwrap a mesh with xatlas.
 
     Parameters
@@ -44,12 +92,14 @@ def unwrap(positions, faces, normals, resolution, max_chart_area=0.02, pack_padd
     faces : (m, 3) int
     normals : (n, 3) float
     resolution : int
-        Atlas size in texels (square).
-    max_chart_area : float
-        Cap on a chart's surface area as a fraction of the mesh's total (0 = uncapped). Capping
-        keeps xatlas fast on large meshes (100k faces: 97 s uncapped vs ~4 s capped).
+        Map size in texels (square).
+    max_chart_area : float, optional
+        Cap on a chart's surface area as a fraction of the mesh's total (0 = uncapped); default
+        :func:`default_chart_cap` of the face count.
     pack_padding : int, optional
-        Texels between charts; default ``max(2, resolution // 256)``.
+        Texels of the ``resolution``² map between charts; default ``max(2, resolution // 512)``.
+    quality : {'fast', 'best'}
+        'fast': one packing. 'best': several packings, the one covering most texels kept.
 
     Returns
     -------
@@ -61,39 +111,79 @@ def unwrap(positions, faces, normals, resolution, max_chart_area=0.02, pack_padd
         OpenGL origin (v up) in [0, 1], one scale for u and v (square texels); charts oriented
         so that faces keep w = +1.
     stats : dict
-        ``charts``, ``atlas_utilization``, ``atlas_size``, ``pack_padding``, ``texels_per_unit``.
+        ``charts``, ``atlas_utilization`` (xatlas' own, on its atlas), ``covered_fraction`` (texel
+        centres covered on a map of ``min(resolution, SCORE_RESOLUTION)``), ``atlas_size``, ``pack_padding`` (texels of the
+        map), ``pack_resolution``, ``max_chart_area``, ``uv_quality``, ``candidates``,
+        ``unwrap_s``, ``texels_per_unit`` (of the map).
     """
     try:
         import xatlas
     except ImportError as exc:  # pragma: no cover - required dependency
         raise UserError("xatlas is not installed: pip install xatlas") from exc
+    if quality not in ("fast", "best"):
+        raise ValueError(f"quality must be 'fast' or 'best', not {quality!r}")
+    t0 = time.perf_counter()
     positions = np.ascontiguousarray(positions, dtype=np.float32)
     faces_u = np.ascontiguousarray(faces, dtype=np.uint32)
     normals = np.ascontiguousarray(normals, dtype=np.float32)
     tri = positions[faces_u].astype(np.float64)
     total = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+    cap = default_chart_cap(len(faces_u)) if max_chart_area is None else float(max_chart_area)
+    gap = int(pack_padding if pack_padding is not None else max(2, resolution // 512))
 
+    pack_res = min(int(resolution), PACK_RESOLUTION)
+    candidates = [(pack_res, False)]
+    if quality == "best":
+        if pack_res > 512:
+            candidates.append((512, False))
+        if len(faces_u) <= BRUTE_FORCE_FACES:
+            candidates.append((min(pack_res, 512), True))
+    best = None
+    for cand_res, brute in candidates:
+        # the gap in the packing atlas's texels; xatlas' atlas comes out near cand_res a side
+        padding = max(1, int(round(gap * cand_res / resolution)))
+        result = _pack(xatlas, positions, faces_u, normals, cap * total, cand_res, padding, brute)
+        if result is None:
+            continue
+        vmap, new_faces, uvs, atlas, side = result
+        score = covered_fraction(uvs, new_faces, min(int(resolution), SCORE_RESOLUTION)) if len(candidates) > 1 else None
+        if best is None or (score is not None and score > best[0]):
+            best = (score, vmap, new_faces, uvs, atlas, side, cand_res, brute, padding)
+    if best is None:
+        raise UserError(f"xatlas could not pack the charts into one {resolution}x{resolution} atlas")
+    _, vmap, new_faces, uvs, atlas, side, cand_res, brute, padding = best
+    stats = {"charts": int(atlas.chart_count), "atlas_utilization": float(np.mean(atlas.utilization)),
+             "covered_fraction": covered_fraction(uvs, new_faces, min(int(resolution), SCORE_RESOLUTION)),
+             "atlas_size": [int(atlas.width), int(atlas.height)], "pack_resolution": cand_res,
+             "pack_padding": round(padding * resolution / side, 2), "max_chart_area": cap,
+             "uv_quality": quality, "brute_force": bool(brute), "candidates": len(candidates),
+             "texels_per_unit": float(atlas.texels_per_unit) * resolution / side,
+             "unwrap_s": round(time.perf_counter() - t0, 4)}
+    return vmap, new_faces, uvs, stats
+
+
+def _pack(xatlas, positions, faces_u, normals, max_area, resolution, padding, brute):
+    """One xatlas run; (vmap, faces, uvs, atlas, side) or None when it needs a second atlas."""
     chart = xatlas.ChartOptions()
-    if max_chart_area and max_chart_area > 0:
-        chart.max_chart_area = float(max_chart_area * total)
-    padding = int(pack_padding if pack_padding is not None else max(2, resolution // 256))
-    # texels per object unit chosen so the charts fill about half the atlas; shrink until they
-    # fit in one atlas of ``resolution`` (xatlas would otherwise start a second atlas)
-    fill = 0.5
-    for _ in range(8):
+    if max_area > 0:
+        chart.max_chart_area = float(max_area)
+    for shrink in (1.0, 0.8, 0.6, 0.45, 0.3):
         atlas = xatlas.Atlas()
         atlas.add_mesh(positions, faces_u, normals)
         pack = xatlas.PackOptions()
         pack.resolution = int(resolution)
-        pack.padding = padding
+        pack.padding = int(padding)
         pack.bilinear = True
-        pack.texels_per_unit = float(resolution * np.sqrt(fill / max(total, 1e-30)))
+        pack.bruteForce = bool(brute)
+        # 0: xatlas estimates the scale that fills `resolution`; if that spills into a second
+        # atlas, a smaller explicit scale
+        pack.texels_per_unit = 0.0 if shrink == 1.0 else float(tpu * shrink)
         atlas.generate(chart, pack)
+        tpu = float(atlas.texels_per_unit) if shrink == 1.0 else tpu
         if atlas.atlas_count == 1:
             break
-        fill *= 0.7
     else:
-        raise UserError(f"xatlas could not pack the charts into one {resolution}x{resolution} atlas")
+        return None
     vmap, new_faces, uvs = atlas[0]
     # keep texels square: one scale for u and v (xatlas normalises each by its own size)
     w, h = int(atlas.width), int(atlas.height)
@@ -106,7 +196,4 @@ def unwrap(positions, faces, normals, resolution, max_chart_area=0.02, pack_padd
               - (t[:, 1, 1] - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0]))
     if signed.sum() < 0:
         uvs[:, 1] = 1.0 - uvs[:, 1]
-    stats = {"charts": int(atlas.chart_count), "atlas_utilization": float(np.mean(atlas.utilization)),
-             "atlas_size": [w, h], "pack_padding": padding,
-             "texels_per_unit": float(pack.texels_per_unit) * resolution / side}
-    return np.asarray(vmap, dtype=np.int64), new_faces, uvs, stats
+    return np.asarray(vmap, dtype=np.int64), new_faces, uvs, atlas, side

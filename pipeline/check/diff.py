@@ -3,18 +3,22 @@
 For CI when the pipeline or its settings change: every map of NEW is compared with OLD on the texels
 both cover (and both hit), giving max / mean absolute differences (depth, height as a fraction of
 OLD's height range, encoded normal rgb) and percentiles of the angle between decoded normals. Rows
-use :class:`pipeline.check.CheckResult`, so the table / JSON / JUnit writers of
-:mod:`pipeline.check_report` print them.
+use :class:`pipeline.check.results.CheckResult`, so the table / JSON / JUnit writers of
+:mod:`pipeline.check.report` print them.
 """
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional, Union
 
 import numpy as np
 
-from pipeline.check.checks import MANIFEST, Asset, CheckResult, NotRun, check_manifest
+from pipeline.asset.folder import AssetFolder, ManifestError
+from pipeline.asset.manifest import MANIFEST_NAME as MANIFEST
 from pipeline.check.config import DiffConfig
+from pipeline.check.results import CheckResult
 from pipeline.errors import UserError
 
 
@@ -36,18 +40,23 @@ class DiffReport:
     seconds: float = 0.0
 
     @property
-    def path(self):
+    def path(self) -> str:
+        """``OLD -> NEW``, the report's title."""
         return f"{self.old} -> {self.new}"
 
-    def count(self, status):
+    def count(self, status: str) -> int:
+        """Number of rows with ``status``."""
         return sum(r.status == status for r in self.results)
 
     @property
-    def exit_code(self):
-        """0 within tolerance, 1 over tolerance."""
-        return 1 if self.count("fail") or self.count("error") else 0
+    def exit_code(self) -> int:
+        """0 within tolerance, 1 over tolerance, 2 a comparison crashed (an ``error`` row)."""
+        if self.count("error"):
+            return 2
+        return 1 if self.count("fail") else 0
 
-    def to_dict(self):
+    def to_dict(self) -> dict:
+        """The report as JSON-serialisable values."""
         return {"old": self.old, "new": self.new, "exit_code": self.exit_code, "seconds": round(self.seconds, 3),
                 "summary": {s: self.count(s) for s in ("pass", "warn", "skip", "fail", "error")},
                 "results": [r.to_dict() for r in self.results]}
@@ -57,21 +66,25 @@ def _open(folder):
     folder = Path(folder)
     if not folder.is_dir():
         raise UserError("asset folder not found" if not folder.exists() else "is not a folder", folder)
-    asset = Asset(folder)
-    result = check_manifest(asset, None)
-    if result.status != "pass":
-        raise UserError(f"cannot compare: {result.message}", folder)
-    return asset
+    try:
+        return AssetFolder(folder, complete=True)
+    except ManifestError as exc:
+        raise UserError(f"cannot compare: {MANIFEST}: {exc.message}", folder) from None
 
 
 def _load(asset, key):
     try:
-        return asset.map(key).astype(np.float64)
-    except NotRun as exc:
-        raise UserError(f"cannot compare: {exc}", asset.folder) from None
+        return asset.read_map(key).astype(np.float64)
+    except UserError as exc:
+        raise UserError(f"cannot compare: {asset.file_name(key)} is unusable: {' '.join(exc.message.split())}",
+                        asset.folder) from None
 
 
-def abs_difference(old, new, where):
+def _mask(asset, key):
+    return _load(asset, key)[:, :, 0] > 0.5
+
+
+def abs_difference(old: np.ndarray, new: np.ndarray, where: np.ndarray) -> tuple:
     """Max and mean of ``|new - old|`` over ``where`` texels (all channels).
 
     Parameters
@@ -90,7 +103,7 @@ def abs_difference(old, new, where):
     return float(d.max()), float(d.mean())
 
 
-def normal_angles(old, new, where):
+def normal_angles(old: np.ndarray, new: np.ndarray, where: np.ndarray) -> np.ndarray:
     """Angles between decoded unit normals ``n = 2 rgb - 1`` of two normal maps, degrees.
 
     Parameters
@@ -115,7 +128,8 @@ def _row(name, file, ok, message, measured, threshold, value, details, advice):
     return CheckResult(name, "pass" if ok else "fail", message, measured, threshold, advice, file, value, details)
 
 
-def diff_assets(old, new, config=None):
+def diff_assets(old: Union[str, os.PathLike], new: Union[str, os.PathLike],
+                config: Optional[DiffConfig] = None) -> DiffReport:
     """Compare two baked asset folders.
 
     Parameters
@@ -149,8 +163,8 @@ def diff_assets(old, new, config=None):
         rows.append(_row("conventions", MANIFEST, False, f"{MANIFEST}: normal_y changed from {a.normal_y!r} to "
                          f"{b.normal_y!r}", b.normal_y, a.normal_y, None, {}, advice))
 
-    cov_a, cov_b = a.covered(), b.covered()
-    miss_a, miss_b = a.missed(), b.missed()
+    cov_a, cov_b = _mask(a, "mask"), _mask(b, "mask")
+    miss_a, miss_b = _mask(a, "misses"), _mask(b, "misses")
     total = cov_a.size
     for key, x, y, tol in (("mask", cov_a, cov_b, config.mask_max_changed),
                            ("misses", miss_a, miss_b, config.misses_max_changed)):
@@ -172,7 +186,8 @@ def diff_assets(old, new, config=None):
         dmax, dmean = dmax / unit, dmean / unit
         ok = dmax <= tmax and dmean <= tmean
         what = "" if key == "depth" else " of the old height range"
-        rows.append(_row("abs", rel, ok, f"{rel}: |new - old| max {dmax:.4g}, mean {dmean:.3g}{what} on {n_both} texels",
+        rows.append(_row("abs", rel, ok,
+                         f"{rel}: |new - old| max {dmax:.4g}, mean {dmean:.3g}{what} on {n_both} texels",
                          f"max {dmax:.4g}, mean {dmean:.3g}", f"max <= {tmax}, mean <= {tmean}", dmax,
                          {"max": dmax, "mean": dmean, "texels": n_both, "height_range_old": rng,
                           "height_range_new": float(b.manifest["height"]["max"]) - float(b.manifest["height"]["min"])},

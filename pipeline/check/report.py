@@ -35,8 +35,12 @@ def summary(reports):
 
 
 def overall_exit_code(reports, strict=False):
-    """1 when any row failed (or, with ``strict``, warned), else 2 when any could not run, else 0."""
+    """2 when any could not run (an ``error`` row), else 1 when any row failed (or, with
+    ``strict``, warned), else 0.
+    """
     codes = [r.exit_code for r in reports]
+    if 2 in codes:
+        return 2
     if 1 in codes or (strict and any(row.status == "warn" for r in reports for row in r.results)):
         return 1
     return 2 if 2 in codes else 0
@@ -164,13 +168,10 @@ def write_junit(reports, path, tool="parallax check"):
 
 
 def _write_text(path, text):
+    from pipeline.asset.files import atomic_write
     from pipeline.errors import UserError
-    folder = os.path.dirname(os.path.abspath(path))
+
     try:
-        os.makedirs(folder, exist_ok=True)
-        tmp = os.path.join(folder, f".{os.path.basename(path)}.tmp")
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
+        atomic_write(path, text.encode("utf-8"))
     except OSError as exc:
         raise UserError(f"cannot write report ({exc.strerror})", path) from None

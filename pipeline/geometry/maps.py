@@ -9,7 +9,7 @@ maps are (H, W[, C]) with row 0 at the top (v = 1).
 import numpy as np
 
 
-def interpolate(values, faces, face, bary):
+def interpolate(values: np.ndarray, faces: np.ndarray, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
     """Barycentric interpolation of per-vertex values at samples.
 
     Parameters
@@ -34,14 +34,14 @@ def interpolate(values, faces, face, bary):
     return out
 
 
-def cross(a, b):
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross product of (..., 3) arrays (faster than np.cross for long arrays)."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
-def normalize(vectors, fallback=(0.0, 0.0, 1.0)):
+def normalize(vectors: np.ndarray, fallback: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> np.ndarray:
     """Unit vectors along the last axis; zero-length rows become ``fallback``."""
     vectors = np.asarray(vectors)
     length = np.sqrt(np.einsum("...i,...i->...", vectors, vectors))[..., None]
@@ -52,7 +52,7 @@ def normalize(vectors, fallback=(0.0, 0.0, 1.0)):
     return out
 
 
-def world_to_tangent(n_world, tangent, normal, w):
+def world_to_tangent(n_world: np.ndarray, tangent: np.ndarray, normal: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Express world-space normals in the pixel tangent frame, exactly inverting the renderer.
 
     The renderer decodes ``n = normalize(t.x * T + t.y * B + t.z * N)`` with the interpolated
@@ -79,7 +79,7 @@ def world_to_tangent(n_world, tangent, normal, w):
     return world_to_tangent_planar(*planes, np.asarray(w, dtype=dt)).T.astype(np.float32)
 
 
-def world_to_tangent_planar(n_world, tangent, normal, w):
+def world_to_tangent_planar(n_world: np.ndarray, tangent: np.ndarray, normal: np.ndarray, w: np.ndarray) -> np.ndarray:
     """:func:`world_to_tangent` on component planes: every argument is ``(3, s)`` (x, y, z rows).
 
     Solves ``[T B N] t = n`` by Cramer's rule: with ``B = w (N x T)``, the rows of the adjugate
@@ -118,7 +118,7 @@ def world_to_tangent_planar(n_world, tangent, normal, w):
 Z_MIN = 1.0 / 256.0  # smallest tangent-space z a baked normal keeps (see fold_to_hemisphere)
 
 
-def fold_to_hemisphere(t, z_min=Z_MIN):
+def fold_to_hemisphere(t: np.ndarray, z_min: float = Z_MIN) -> tuple[np.ndarray, np.ndarray]:
     """Fold tangent-space normals that face away from the low surface onto its horizon, in place.
 
     A tangent-space normal map can only light normals with z > 0; a high-poly normal with
@@ -144,7 +144,7 @@ def fold_to_hemisphere(t, z_min=Z_MIN):
     return t, low
 
 
-def height_range(height, valid):
+def height_range(height: np.ndarray, valid: np.ndarray) -> tuple[float, float]:
     """(min, max) of ``height`` over ``valid`` texels; (0, 0) when none."""
     if not valid.any():
         return 0.0, 0.0
@@ -152,7 +152,7 @@ def height_range(height, valid):
     return float(h.min()), float(h.max())
 
 
-def height_to_depth(height, h_min, h_max):
+def height_to_depth(height: np.ndarray, h_min: float, h_max: float) -> np.ndarray:
     """The lecture's inverse height, normalised: ``depth = (h_max - h) / (h_max - h_min)``.
 
     Parameters
@@ -173,7 +173,8 @@ def height_to_depth(height, h_min, h_max):
     return np.clip((h_max - np.asarray(height, dtype=np.float64)) / span, 0.0, 1.0).astype(np.float32)
 
 
-def derived_normals(height, scale_u, scale_v, mask=None, map_shape=None):
+def derived_normals(height: np.ndarray, scale_u: np.ndarray, scale_v: np.ndarray, mask: np.ndarray | None = None,
+                    map_shape: tuple[int, int] | None = None) -> np.ndarray:
     """Tangent-space normals of the displaced surface ``P + height * N`` from a height map.
 
     Central differences of the height map, converted from per-texel to per-object-unit slopes
@@ -232,7 +233,7 @@ def derived_normals(height, scale_u, scale_v, mask=None, map_shape=None):
     return n
 
 
-def encode_normals(normals, normal_y="gl"):
+def encode_normals(normals: np.ndarray, normal_y: str = "gl") -> np.ndarray:
     """Unit tangent-space normals -> rgb in [0, 1] (``n * 0.5 + 0.5``; 'dx' flips green)."""
     n = np.array(normals, dtype=np.float32, copy=True)
     if normal_y == "dx":
@@ -240,7 +241,7 @@ def encode_normals(normals, normal_y="gl"):
     return n * 0.5 + 0.5
 
 
-def decode_normals(rgb, normal_y="gl"):
+def decode_normals(rgb: np.ndarray, normal_y: str = "gl") -> np.ndarray:
     """rgb in [0, 1] -> tangent-space normals (not re-normalised); inverse of encode_normals."""
     n = np.asarray(rgb, dtype=np.float32)[..., :3] * 2.0 - 1.0
     if normal_y == "dx":
@@ -248,7 +249,7 @@ def decode_normals(rgb, normal_y="gl"):
     return n
 
 
-def uv_per_object_unit(positions, uvs, faces):
+def uv_per_object_unit(positions: np.ndarray, uvs: np.ndarray, faces: np.ndarray) -> float:
     """Mean UV length per object length: ``sqrt(sum UV area / sum 3-D area)``."""
     p = np.asarray(positions, dtype=np.float64)[faces]
     t = np.asarray(uvs, dtype=np.float64)[faces]
@@ -258,7 +259,7 @@ def uv_per_object_unit(positions, uvs, faces):
     return float(np.sqrt(area2 / area3)) if area3 > 0 else 0.0
 
 
-def face_uv_scale(positions, uvs, faces):
+def face_uv_scale(positions: np.ndarray, uvs: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-face ``|dP/du|`` and ``|dP/dv|`` (object units per UV unit).
 
     Returns

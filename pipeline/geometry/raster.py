@@ -17,7 +17,7 @@ import numpy as np
 EDGE_EPS = 1e-7
 
 
-def uv_to_pixel(uvs, width, height):
+def uv_to_pixel(uvs: np.ndarray, width: int, height: int) -> np.ndarray:
     """UV (v up) -> continuous pixel coordinates where sample centres are integers.
 
     Returns
@@ -52,7 +52,8 @@ def _barycentric_planes(tri):
     return planes, ok
 
 
-def rasterize(uv_triangles, width, height, row_range=None, max_samples=1 << 23):
+def rasterize(uv_triangles: np.ndarray, width: int, height: int, row_range: tuple[int, int] | None = None,
+              max_samples: int = 1 << 23) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Find the triangle and barycentric coordinates of every covered sample centre.
 
     Parameters

@@ -32,6 +32,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from pipeline.geometry.components import connected_components
+
 # relative threshold on |2 * signed UV area| against the squared UV edge lengths
 UV_DEGENERATE_RTOL = 1e-12
 
@@ -84,7 +86,7 @@ class FaceTangents(NamedTuple):
     sign: np.ndarray
 
 
-def face_tangents(positions, uvs, faces):
+def face_tangents(positions: np.ndarray, uvs: np.ndarray, faces: np.ndarray) -> FaceTangents:
     """UV derivatives dP/du, dP/dv and UV orientation of every triangle.
 
     Parameters
@@ -105,7 +107,7 @@ def face_tangents(positions, uvs, faces):
     return _face_tangents(positions.astype(np.float64), uvs.astype(np.float64), faces)
 
 
-def bitangents(normals, tangents):
+def bitangents(normals: np.ndarray, tangents: np.ndarray) -> np.ndarray:
     """Bitangents B = w * cross(N, T), the convention of ``docs/CONVENTIONS.md``.
 
     Parameters
@@ -127,7 +129,7 @@ def bitangents(normals, tangents):
     return tangents[:, 3:4] * np.cross(normals, tangents[:, :3])
 
 
-def generate_tangents(positions, normals, uvs, faces):
+def generate_tangents(positions: np.ndarray, normals: np.ndarray, uvs: np.ndarray, faces: np.ndarray) -> TangentMesh:
     """MikkTSpace per-vertex tangent frames, splitting vertices where the tangent sign conflicts.
 
     Parameters
@@ -179,7 +181,7 @@ def generate_tangents(positions, normals, uvs, faces):
     n_corners = 3 * n_faces
     n_nodes = n_corners + int(edge_node.max(initial=-1)) + 1
     rows = np.tile(np.arange(n_corners), 2)
-    component = _components(n_nodes, rows, n_corners + edge_node)
+    component = connected_components(n_nodes, rows, n_corners + edge_node)
     _, group_first, group = np.unique(component[:n_corners], return_index=True, return_inverse=True)
     n_groups = len(group_first)
 
@@ -233,36 +235,6 @@ def generate_tangents(positions, normals, uvs, faces):
 
 
 # --- helpers --------------------------------------------------------------------------------------
-
-def _components(n, a, b):
-    """Connected-component labels of an undirected graph on ``n`` nodes with edges ``a[i] - b[i]``.
-
-    Vectorised union-find (Shiloach-Vishkin style): every round hooks the larger root of each
-    edge onto the smaller one, then compresses paths by pointer jumping, so whole trees merge at
-    once and the rounds are O(log n). scipy.sparse.csgraph does the same but costs ~0.3 s to
-    import on every bake. Labels are each component's smallest node index.
-
-    Returns
-    -------
-    (n,) int64
-    """
-    label = np.arange(n, dtype=np.int64)
-    a = np.asarray(a, dtype=np.int64)
-    b = np.asarray(b, dtype=np.int64)
-    while len(a):
-        ra, rb = label[a], label[b]
-        split = ra != rb
-        if not split.any():
-            break
-        a, b, ra, rb = a[split], b[split], ra[split], rb[split]
-        np.minimum.at(label, np.maximum(ra, rb), np.minimum(ra, rb))  # hook roots
-        while True:  # compress: every node points at its root
-            nxt = label[label]
-            if np.array_equal(nxt, label):
-                break
-            label = nxt
-    return label
-
 
 def _check_arrays(positions, uvs, faces):
     positions = np.asarray(positions)

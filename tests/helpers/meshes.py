@@ -1,14 +1,20 @@
-"""Tiny hand-written test meshes with analytic tangent frames.
+"""Test meshes: tiny hand-written ones with analytic tangent frames, an OBJ writer, the scaled cube.
 
 Every mesh is a ``Mesh`` (positions, normals, uvs, faces) in the project's conventions: UVs with
 v up (OpenGL), triangles counter-clockwise seen from outside, unit normals. Import from tests as
-``from meshes import quad`` (``tests/`` is on ``sys.path`` under pytest's default rootdir import
-mode) or ``from tests.meshes import quad``.
+``from helpers.meshes import quad``.
 """
 
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+
+from helpers.data import mesh_file
+
+# bumpy-cube.obj's base level is libigl's unit cube (faces at +-0.5) scaled by 4.16 (faces at
+# +-2.08; the bumps rise to +-4.34): tests/data/SOURCES.md
+CUBE_SCALE = 4.16
 
 
 class Mesh(NamedTuple):
@@ -124,3 +130,48 @@ def random_rotation(rng, reflect=False):
     if reflect:
         q[:, 2] = -q[:, 2]
     return q
+
+
+def write_obj(path, positions, faces, uvs=None, normals=None):
+    """A plain OBJ (1-based indices, 9 significant digits); UVs v up; optional per-vertex normals.
+
+    Returns
+    -------
+    str
+        ``path``.
+    """
+    lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in positions]
+    if uvs is not None:
+        lines += [f"vt {u:.9g} {v:.9g}" for u, v in uvs]
+    if normals is not None:
+        lines += [f"vn {x:.9g} {y:.9g} {z:.9g}" for x, y, z in normals]
+    for a, b, c in np.asarray(faces) + 1:
+        if uvs is not None and normals is not None:
+            lines.append(f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}")
+        elif uvs is not None:
+            lines.append(f"f {a}/{a} {b}/{b} {c}/{c}")
+        else:
+            lines.append(f"f {a} {b} {c}")
+    Path(path).write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
+def scaled_cube_obj(folder, scale=CUBE_SCALE):
+    """Write ``cube.obj`` (tests/data) with its vertices scaled by ``scale`` to ``folder/cube416.obj``.
+
+    Only the ``v`` lines change: the file's UVs (cross layout, six charts of (1/4)^2) and faces
+    stay as they are, so this is the low-poly that ``bumpy-cube.obj`` was built on.
+
+    Returns
+    -------
+    str
+        Path of the written OBJ.
+    """
+    lines = []
+    for line in mesh_file("cube.obj").read_text().splitlines():
+        if line.startswith("v "):
+            line = "v " + " ".join(f"{float(t) * scale:.9g}" for t in line.split()[1:4])
+        lines.append(line)
+    path = Path(folder) / "cube416.obj"
+    path.write_text("\n".join(lines) + "\n")
+    return str(path)

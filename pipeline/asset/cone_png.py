@@ -1,0 +1,40 @@
+"""``cone.png``: a relaxed cone map (:mod:`pipeline.geometry.cone`) as a 16-bit grey PNG.
+
+The stored value is ``e = sqrt(ratio)`` on the 16-bit grid, rounded down
+(:func:`pipeline.geometry.cone.encode_cone`), row 0 = v = 1; a shader decodes ``ratio = e * e``.
+"""
+
+import numpy as np
+
+from pipeline.asset.images import read_image, write_png
+from pipeline.geometry.cone import decode_cone, encode_cone
+
+
+def write_cone_png(path, cone):
+    """Write cone ratios as ``cone.png``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The PNG to write.
+    cone : (H, W) float
+        Ratios in [0, 1], UV units per unit of normalised depth; row 0 = v = 1.
+
+    Returns
+    -------
+    path
+        What :func:`pipeline.asset.images.write_png` returns (the path written).
+    """
+    return write_png(path, encode_cone(cone), bits=16)
+
+
+def read_cone_png(path):
+    """Read a ``cone.png`` back to ratios.
+
+    Returns
+    -------
+    cone : (H, W) float64
+        ``e * e`` of the first channel's 16-bit values ``e``; row 0 = v = 1.
+    """
+    e = read_image(path, channel=0)[:, :, 0].astype(np.float64)
+    return decode_cone(np.rint(e * 65535.0) / 65535.0)

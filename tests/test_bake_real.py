@@ -1,0 +1,195 @@
+"""Real meshes bake as well as the plane: heights from the surface itself (stray hits rejected,
+misses answered by the closest point), an atlas that uses the texture, warnings with numbers, and
+the high-poly stored for compare. Data: tests/data (teapot, spot, bumpy cube) and generated meshes.
+"""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from helpers.data import mesh_file
+from helpers.meshes import write_obj
+from parallax.cli import main
+from pipeline.asset.images import read_image
+from pipeline.bake import BakeConfig, bake
+from pipeline.bake.lowpoly import decimate
+from pipeline.bake.meshio import load_mesh
+from pipeline.bake.samples import grid_mesh
+from pipeline.errors import UserError
+from pipeline.geometry.normals import smooth_normals
+
+QUAD = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)
+
+
+def accepted_heights(manifest):
+    d = manifest["_dir"]
+    h = read_image(os.path.join(d, "height.exr"))[:, :, 0]
+    mask = read_image(os.path.join(d, "mask.png"))[:, :, 0] > 0.5
+    miss = read_image(os.path.join(d, "misses.png"))[:, :, 0] > 0.5
+    return h[mask & ~miss]
+
+
+@pytest.mark.parametrize("name", ["teapot.obj", "spot/spot_triangulated.obj", "bumpy-cube.obj"])
+def test_depth_range_comes_from_the_surface(name, tmp_path):
+    """Decimated to 2000 faces and baked at 512²: the range is at most twice the robust range
+    (p0.1 .. p99.9) of the accepted heights (the teapot's was 3.5 x before: rays grazing its
+    creases), the manifest's range is the accepted one, and the counts are in stats."""
+    m = bake(BakeConfig(high=str(mesh_file(name)), out=str(tmp_path / "a"), resolution=512, quiet=True))
+    h = accepted_heights(m)
+    lo, hi = np.percentile(h, [0.1, 99.9])
+    assert (h.max() - h.min()) <= 2.0 * (hi - lo), (h.min(), h.max(), lo, hi)
+    assert m["height"]["min"] == pytest.approx(float(h.min())) and m["height"]["max"] == pytest.approx(float(h.max()))
+    st = m["stats"]
+    for key in ("rejected_strays", "backfacing_samples", "fallback_closest", "ray_miss_rate"):
+        assert key in st
+    assert st["miss_rate"] < 0.002
+    # the atlas: xatlas chose the scale (already > 0.5 at 512², where charts' borders cost most)
+    assert st["coverage"] > 0.5 and m["inputs"]["low"]["max_chart_area"] == 0.0
+
+
+@pytest.mark.parametrize("name", ["teapot.obj", "spot/spot_triangulated.obj"])
+def test_atlas_covers_most_of_the_texture(name):
+    """At 2048², xatlas choosing the scale on a 1024 packing: >= 60 % of the texel centres covered
+    (35 % with the old fixed half-fill scale); measured 0.628 / 0.629."""
+    from pipeline.bake.unwrap import covered_fraction, unwrap
+
+    mesh = load_mesh(mesh_file(name))
+    pos, faces = decimate(mesh.positions, mesh.faces, 2000)
+    vmap, new_faces, uvs, stats = unwrap(pos, faces, smooth_normals(pos, faces), 2048)
+    assert covered_fraction(uvs, new_faces, 2048) >= 0.60, stats
+    assert uvs.min() >= 0 and uvs.max() <= 1 and np.array_equal(np.sort(np.unique(vmap)), np.unique(faces))
+    assert 0.5 < stats["atlas_utilization"] <= 1.0 and stats["pack_resolution"] == 1024
+
+
+def spikes(x, y):
+    """A gentle wave and three cones 0.02 wide rising 0.3 (6 x the wave): 0.09 % of the area."""
+    h = 0.05 * np.sin(np.pi * x) * np.cos(0.5 * np.pi * y) ** 2
+    for cx, cy in ((-0.5, -0.3), (0.25, 0.4), (0.6, -0.6)):
+        d = np.hypot(x - cx, y - cy)
+        h = h + np.where(d < 0.02, 0.3 * (1 - d / 0.02), 0.0)
+    return h
+
+
+def test_real_peaks_are_kept(tmp_path):
+    """Tall thin spikes baked onto the quad keep their true maximum (within 1 %): rejection is not
+    clipping at percentiles, and the default ray distance reaches them."""
+    from pipeline.bake.rays import RayScene
+
+    pos, faces = grid_mesh(401, spikes)  # cell 0.005: cone tips on vertices
+    high = write_obj(tmp_path / "spikes.obj", pos, faces)
+    low = write_obj(tmp_path / "quad.obj", QUAD, [[0, 1, 2], [0, 2, 3]], uvs=(QUAD[:, :2] + 1) / 2)
+    m = bake(BakeConfig(high=high, low=low, out=str(tmp_path / "a"), resolution=512, quiet=True))
+    # the truth: the high-poly's own height under every texel centre, from rays cast straight down
+    t = (np.arange(512) + 0.5) / 512 * 2 - 1
+    x, y = np.meshgrid(t, t)
+    origins = np.stack([x.ravel(), y.ravel(), np.ones(x.size)], axis=1)
+    down = np.tile([0.0, 0.0, -1.0], (x.size, 1))
+    truth = 1.0 - float(RayScene(pos, faces).intersect(origins, down, 2.0)[0].min())
+    assert truth > 0.29
+    assert m["height"]["max"] == pytest.approx(truth, rel=0.01)
+    assert m["stats"]["rejected_strays"] == 0 and m["stats"]["miss_rate"] == 0.0
+    assert m["stats"]["stray_test"]["candidates"] > 0  # the peaks lie beyond the fences
+
+
+def test_spot_on_its_control_mesh_misses_under_one_percent(tmp_path):
+    """Spot onto its 188-vertex Catmull-Clark cage: 1.6 % of the rays miss the thin parts (ears,
+    horns); the closest-point fallback answers them (xNormal's rule), misses <= 1 %."""
+    high, low = mesh_file("spot/spot_triangulated.obj"), mesh_file("spot/spot_control_mesh.obj")
+    m = bake(BakeConfig(high=str(high), low=str(low), out=str(tmp_path / "a"), resolution=256, quiet=True))
+    st = m["stats"]
+    assert st["ray_miss_rate"] > 0.01 and st["miss_rate"] <= 0.01 and st["fallback_closest"] > 0
+    off = bake(BakeConfig(high=str(high), low=str(low), out=str(tmp_path / "b"), resolution=256, quiet=True,
+                          miss_fallback="none"))
+    assert off["stats"]["fallback_closest"] == 0 and off["stats"]["miss_rate"] == pytest.approx(st["ray_miss_rate"])
+
+
+@pytest.fixture(scope="module")
+def teapot_low(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("teapot")
+    mesh = load_mesh(mesh_file("teapot.obj"))
+    pos, faces = decimate(mesh.positions, mesh.faces, 1500)
+    return str(mesh_file("teapot.obj")), tmp, pos, faces
+
+
+def codes(manifest):
+    return {w["code"]: w for w in manifest["warnings"]}
+
+
+def test_flat_shaded_soup_warns_and_smooth_welds(teapot_low, capsys):
+    """A triangle soup with per-face normals (every vertex split): the bake says so, with the
+    numbers; --low-normals smooth welds by position and the warning goes."""
+    high, tmp, pos, faces = teapot_low
+    soup = pos[faces].reshape(-1, 3)
+    tri = pos[faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    fn = np.repeat(fn / np.linalg.norm(fn, axis=1, keepdims=True), 3, axis=0)
+    lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in soup] + [f"vn {x:.9g} {y:.9g} {z:.9g}" for x, y, z in fn]
+    lines += [f"f {a}//{a} {a + 1}//{a + 1} {a + 2}//{a + 2}" for a in range(1, len(soup) + 1, 3)]
+    low = tmp / "soup.obj"
+    low.write_text("\n".join(lines) + "\n")
+    low = str(low)
+    m = bake(BakeConfig(high=high, low=low, out=str(tmp / "flat"), resolution=128))
+    w = codes(m)["flat_shaded_low"]
+    assert w["values"]["flat_faces"] > 0.99 and w["values"]["split_vertices"] == 1.0
+    assert "--low-normals smooth" in w["message"] and "warning: " in capsys.readouterr().out
+    s = bake(BakeConfig(high=high, low=low, out=str(tmp / "smooth"), resolution=128, low_normals="smooth",
+                        quiet=True))
+    assert "flat_shaded_low" not in codes(s)
+    from pipeline.asset.gltf import read_glb
+
+    (glb,) = read_glb(os.path.join(s["_dir"], s["mesh"]))
+    key = np.round(glb.positions, 5)
+    _, group = np.unique(key, axis=0, return_inverse=True)
+    group = group.reshape(-1)
+    # copies of one position share one normal (welded before smoothing)
+    spread = np.zeros(group.max() + 1)
+    np.maximum.at(spread, group, np.linalg.norm(glb.normals - glb.normals[np.unique(group, return_index=True)[1]][group],
+                                                axis=1))
+    assert spread.max() < 1e-4
+
+
+def test_meshes_in_different_frames_warn(teapot_low):
+    """The high-poly translated 3.4 units (half the teapot's length): the boxes' offset and the
+    miss rate are reported, the bake still finishes."""
+    high, tmp, pos, faces = teapot_low
+    low = write_obj(tmp / "low.obj", pos + [3.4, 0, 0], faces)
+    m = bake(BakeConfig(high=high, low=low, out=str(tmp / "moved"), resolution=128, quiet=True))
+    w = codes(m)
+    assert w["bounds_mismatch"]["values"]["offset"][0] == pytest.approx(3.4, abs=0.01)
+    assert w["bounds_mismatch"]["values"]["scale"] == pytest.approx(1.0, abs=0.02)
+    assert "high_miss_rate" in w and w["high_miss_rate"]["values"]["ray_miss_rate"] > 0.05
+    ok = bake(BakeConfig(high=high, low=write_obj(tmp / "same.obj", pos, faces), out=str(tmp / "same"),
+                         resolution=128, quiet=True))
+    assert not {"bounds_mismatch", "high_miss_rate"} & set(codes(ok))
+
+
+def test_reference_mesh_in_asset(tmp_path):
+    """--reference stores the high-poly decimated to the budget as reference.glb, listed with
+    its sha256; the viewer's compare finds it without --high."""
+    from pipeline.asset.files import file_sha256
+    from pipeline.asset.gltf import read_glb
+
+    out = tmp_path / "a"
+    assert main(["bake", str(mesh_file("spot/spot_triangulated.obj")), "--out", str(out), "--resolution", "64",
+                 "--reference", "--reference-faces", "2000", "--quiet"]) == 0
+    m = json.load(open(out / "asset.json"))
+    entry = m["files"]["reference"]
+    assert entry["path"] == "reference.glb" and entry["sha256"] == file_sha256(out / "reference.glb")
+    assert entry["decimated"] and entry["source_faces"] == 5856 and 1800 <= entry["faces"] <= 2000
+    (prim,) = read_glb(out / "reference.glb")
+    assert len(prim.faces) == entry["faces"]
+    assert m["config"]["reference"] and m["config"]["reference_faces"] == 2000
+    plain = tmp_path / "b"
+    assert main(["bake", str(mesh_file("spot/spot_triangulated.obj")), "--out", str(plain), "--resolution", "64",
+                 "--quiet"]) == 0
+    assert "reference" not in json.load(open(plain / "asset.json"))["files"]
+
+
+@pytest.mark.parametrize("changes, words", [
+    ({"uv_quality": "great"}, "uv_quality"), ({"miss_fallback": "nearest"}, "miss_fallback"),
+    ({"reference_faces": 10}, "reference_faces"), ({"max_chart_area": 1.5}, "max_chart_area")])
+def test_new_options_are_validated(changes, words, tmp_path):
+    with pytest.raises(UserError, match=words):
+        BakeConfig(high="h.obj", out=str(tmp_path / "o"), **changes)

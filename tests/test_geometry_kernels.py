@@ -1,0 +1,90 @@
+"""Shared kernels: connected components, smooth normals and welding, atomic files."""
+
+import os
+import stat
+
+import numpy as np
+import pytest
+
+from pipeline.asset.files import atomic_path, atomic_write, file_sha256, make_temp_dir
+from pipeline.geometry.components import connected_components, face_groups
+from pipeline.geometry.normals import face_cross, smooth_normals, weld_positions
+
+
+def _components_by_search(n, a, b):
+    """Labels by depth-first search: the definition, slowly."""
+    adj = [[] for _ in range(n)]
+    for x, y in zip(a, b):
+        adj[x].append(y)
+        adj[y].append(x)
+    label = [-1] * n
+    for start in range(n):
+        if label[start] < 0:
+            stack, label[start] = [start], start
+            while stack:
+                for y in adj[stack.pop()]:
+                    if label[y] < 0:
+                        label[y] = start
+                        stack.append(y)
+    return np.array(label)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_components_match_a_graph_search(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 300))
+    e = int(rng.integers(0, 2 * n))
+    a, b = rng.integers(0, n, e), rng.integers(0, n, e)
+    got = connected_components(n, a, b)
+    assert np.array_equal(got, _components_by_search(n, a, b))  # both label by the smallest node
+
+
+def test_face_groups_count_uv_charts():
+    # two quads sharing no UV vertex, and a third sharing one UV vertex with the second
+    faces = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7], [7, 8, 9]])
+    labels = face_groups(faces, np.arange(10))
+    assert labels.tolist() == [0, 0, 2, 2, 2]
+
+
+def test_smooth_normals_of_a_sphere_point_outwards():
+    import trimesh
+
+    sphere = trimesh.creation.uv_sphere(count=[24, 24])  # duplicated seam vertices: welding matters
+    p, f = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    radial = p / np.linalg.norm(p, axis=1, keepdims=True)
+    for weighting in ("area", "angle"):
+        n = smooth_normals(p, f, weighting=weighting)
+        assert np.allclose(np.linalg.norm(n, axis=1), 1.0)
+        assert np.degrees(np.arccos(np.clip((n * radial).sum(axis=1), -1, 1))).max() < 2.0
+    assert np.allclose(face_cross(p, f), np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]]))
+
+
+def test_smooth_normals_weighting_and_the_zero_fallback():
+    # a fan around vertex 0: one big face tilted 45 degrees about x, two small flat ones
+    p = np.array([[0, 0, 0], [1, 0, 0], [0, 4, 4], [-1, 0, 0], [0, -1, 0], [1, 0, 0.0]])
+    f = np.array([[0, 1, 2], [0, 3, 4], [0, 4, 5]])
+    area = smooth_normals(p, f, weld=False)[0]
+    angle = smooth_normals(p, f, weld=False, weighting="angle")[0]
+    assert area[2] < angle[2]  # the big tilted face dominates the area weighting
+    np.testing.assert_allclose(smooth_normals(np.zeros((3, 3)), np.array([[0, 1, 2]])), [[0, 0, 1]] * 3)
+
+
+def test_weld_groups_equal_positions():
+    p = np.array([[0, 0, 0], [1, 0, 0], [0, 0, 0], [1, 1e-9, 0]])
+    assert weld_positions(p).tolist() == [0, 1, 0, 1]
+
+
+def test_atomic_files_follow_the_umask(tmp_path):
+    old = os.umask(0o027)
+    try:
+        path = atomic_write(tmp_path / "sub" / "x.bin", b"abc")
+        assert stat.S_IMODE(os.stat(path).st_mode) == 0o640
+        folder = make_temp_dir(str(tmp_path), ".t-")
+        assert stat.S_IMODE(os.stat(folder).st_mode) == 0o750
+    finally:
+        os.umask(old)
+    assert file_sha256(path) == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+    with pytest.raises(RuntimeError), atomic_path(tmp_path / "y.bin") as tmp:
+        open(tmp, "wb").write(b"half")
+        raise RuntimeError("writer failed")
+    assert sorted(os.listdir(tmp_path)) == sorted(["sub", os.path.basename(folder)])  # no y.bin, no temp

@@ -1,0 +1,59 @@
+"""The ray backend's compiled packet kernel against its ctypes path and embreex: the same answers."""
+
+import numpy as np
+import pytest
+
+from pipeline.bake import rays
+from pipeline.bake.rays import RayScene
+
+
+def _sphere_rays(k=5000, seed=1):
+    import trimesh
+
+    mesh = trimesh.creation.icosphere(4)
+    rng = np.random.default_rng(seed)
+    o = rng.normal(size=(k, 3)) * 0.2
+    d = rng.normal(size=(k, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    tfar = rng.uniform(0.3, 1.5, k).astype(np.float32)  # some rays stop short of the surface
+    tfar[::97] = -1.0  # empty segments
+    return mesh.vertices, mesh.faces, o.astype(np.float32), d.astype(np.float32), tfar
+
+
+@pytest.fixture(scope="module")
+def scene_and_rays():
+    if rays._direct_library() is None or rays._compiled_kernel() is None:
+        pytest.skip("the direct Embree library or numba is unavailable")
+    v, f, o, d, tfar = _sphere_rays()
+    return RayScene(v, f, threads=2), o, d, tfar
+
+
+@pytest.mark.parametrize("grouped", [False, True])
+@pytest.mark.parametrize("threads", [1, 2])
+def test_compiled_kernel_matches_ctypes_path(scene_and_rays, grouped, threads):
+    scene, o, d, tfar = scene_and_rays
+    scene.batch = 1024  # several batches, split among threads
+    groups = np.repeat(np.arange(len(o) // 37 + 1), 37)[:len(o)] if grouped else None
+    kernel = rays._compiled_kernel()
+    a = scene._intersect_compiled(kernel, o.T, d.T, tfar, groups, threads)
+    b = scene._intersect_python(o.T, d.T, tfar, groups, threads)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    t, prim, _ = a
+    assert (prim[tfar < 0] == -1).all() and np.isinf(t[tfar < 0]).all()
+    # a ray from inside the unit sphere hits it at |o + t d| = 1 where it reaches that far
+    hit = prim >= 0
+    assert hit.mean() > 0.3
+    radius = np.linalg.norm(o[hit] + t[hit, None] * d[hit], axis=1)
+    assert np.allclose(radius, 1.0, atol=2e-2)  # the icosphere's faces lie within 1.2% of the sphere
+
+
+def test_intersect_agrees_with_embreex(scene_and_rays):
+    scene, o, d, tfar = scene_and_rays
+    v, f, *_ = _sphere_rays()
+    other = RayScene(v, f, threads=1, backend="embreex")
+    t1, f1, _ = scene.intersect(o, d, tfar)
+    t2, f2, _ = other.intersect(o, d, tfar)
+    np.testing.assert_array_equal(f1, f2)
+    hit = f1 >= 0
+    np.testing.assert_allclose(t1[hit], t2[hit], rtol=1e-5, atol=1e-6)
