@@ -9,7 +9,7 @@ Usage (from the repository root)::
     python -m bench.bench_bake --rays                   # Mrays/s on the 1M-face sphere
     python -m bench.bench_bake --code /tmp/old          # profile another checkout (before/after)
 
-Every bake runs ``python -m pipeline.cli bake ... --quiet`` in a child process, as a user would run
+Every bake runs ``python -m parallax.cli bake ... --quiet`` in a child process, as a user would run
 it (imports included); wall time, CPU time and peak RSS come from ``os.wait4``. Stage times are read
 from the manifest (``stats.timings_s``; raster, rays and shading run interleaved on every core, and
 the bake shares that section's wall time out by the CPU time spent in each). The machine's 1-minute
@@ -37,7 +37,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-STAGES = ("load", "lowpoly", "unwrap", "tangents", "raster", "rays", "shading", "padding", "export")
+STAGES = ("load", "lowpoly", "unwrap", "tangents", "kernels", "raster", "rays", "shading", "hits", "padding", "export")
 
 
 def _cube_case(folder):
@@ -120,10 +120,10 @@ def ray_probe(code, case, res, folder, batches=(None,)):
     """
     import numpy as np
 
-    from pipeline.geometry import maps
     from pipeline.bake.meshio import load_mesh
-    from pipeline.geometry.raster import rasterize
     from pipeline.bake.rays import RayScene
+    from pipeline.geometry import maps
+    from pipeline.geometry.raster import rasterize
 
     high_path, low_path, extra = case_inputs(case, folder)
     t0 = time.perf_counter()

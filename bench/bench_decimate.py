@@ -87,10 +87,11 @@ def main(argv=None):
                        "hausdorff_low_to_high_max": lh_max / diag, "hausdorff_low_to_high_mean": lh_mean / diag,
                        "hausdorff_high_to_low_max": hl_max / diag, "hausdorff_high_to_low_mean": hl_mean / diag}
                 rows.append(row)
-                print(f"{name:10s} {len(mesh.faces):>8d} -> {len(lf):>6d} {dec:9s} wall {wall:6.2f} s  cpu {cpu:6.2f} s "
-                      f"({row['us_per_face']:5.2f} us/face)  low->high max {row['hausdorff_low_to_high_max']:.2e} "
-                      f"mean {row['hausdorff_low_to_high_mean']:.2e}  high->low max {row['hausdorff_high_to_low_max']:.2e} "
-                      f"mean {row['hausdorff_high_to_low_mean']:.2e}  (load {load:.2f})", flush=True)
+                print(f"{name:10s} {len(mesh.faces):>8d} -> {len(lf):>6d} {dec:9s} wall {wall:6.2f} s  "
+                      f"cpu {cpu:6.2f} s ({row['us_per_face']:5.2f} us/face)  "
+                      f"low->high max {lh_max / diag:.2e} mean {lh_mean / diag:.2e}  "
+                      f"high->low max {hl_max / diag:.2e} mean {hl_mean / diag:.2e}  "
+                      f"(load {load:.2f})", flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps({"created": time.strftime("%Y-%m-%d %H:%M:%S"), "cpus": os.cpu_count(),
                                           "note": "Hausdorff distances are fractions of the high-poly's "

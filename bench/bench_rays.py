@@ -27,7 +27,6 @@ JSON in ``bench/results/rays.json``.
 """
 
 import argparse
-import ctypes
 import json
 import os
 import subprocess
@@ -64,21 +63,15 @@ def case_rays(name, res):
 
 def _tracer():
     """A compiled loop over prepacked 16-ray packets (Embree through its C address, no Python per packet)."""
-    import numba
-
     from pipeline.bake import rays
+    from pipeline.bake.rays_kernel import intersect_packets
 
     lib = rays._direct_library()
     if lib is None:
         raise SystemExit("the direct Embree library is unavailable: nothing to measure")
-    addr = ctypes.cast(lib["rtcIntersect16"], ctypes.c_void_p).value
-    # pointers passed as size_t: the same registers on every 64-bit ABI Embree ships for
-    intersect16 = ctypes.CFUNCTYPE(None, ctypes.c_size_t, ctypes.c_size_t, ctypes.c_size_t, ctypes.c_size_t)(addr)
 
-    @numba.njit(nogil=True)
     def trace(valid, scene, base, first, count, stride):
-        for i in range(first, first + count):
-            intersect16(valid, scene, base + i * stride, 0)
+        intersect_packets(lib.intersect16_address, valid, scene, base + first * stride, count, stride)
 
     return lib, trace
 
@@ -121,19 +114,18 @@ def embree_rate(trace, scene_impl, buf, pristine, threads, repeat):
     for _ in range(repeat):
         np.copyto(buf, pristine)
         shares = np.linspace(0, npk, threads + 1).astype(np.int64)
-        cpu = []
 
-        def run(j):
+        def run(j, shares=shares):
             c0 = time.thread_time()
             trace(valid, scene, buf.ctypes.data, int(shares[j]), int(shares[j + 1] - shares[j]), stride)
-            cpu.append(time.thread_time() - c0)
+            return time.thread_time() - c0
 
         w0 = time.perf_counter()
         if threads == 1:
-            run(0)
+            cpu = [run(0)]
         else:
             with ThreadPoolExecutor(threads) as pool:
-                list(pool.map(run, range(threads)))
+                cpu = list(pool.map(run, range(threads)))
         best_wall = min(best_wall, time.perf_counter() - w0)
         best_cpu = min(best_cpu, sum(cpu))
     return n_rays / best_wall, n_rays / best_cpu
@@ -150,10 +142,13 @@ def ours_rate(scene, o, d, tfar, rows, threads, repeat):
         else:
             # as the bake: each thread traces its own tiles (whole sample rows)
             cuts = np.searchsorted(rows, np.linspace(rows[0], rows[-1] + 1, 8 * threads + 1))
+
+            def part(j, cuts=cuts):
+                a, b = cuts[j], cuts[j + 1]
+                scene.intersect(o[a:b], d[a:b], tfar[a:b], groups=rows[a:b], threads=1)
+
             with ThreadPoolExecutor(threads) as pool:
-                list(pool.map(lambda j: scene.intersect(o[cuts[j]:cuts[j + 1]], d[cuts[j]:cuts[j + 1]],
-                                                        tfar[cuts[j]:cuts[j + 1]], groups=rows[cuts[j]:cuts[j + 1]],
-                                                        threads=1), range(len(cuts) - 1)))
+                list(pool.map(part, range(len(cuts) - 1)))
         best_wall = min(best_wall, time.perf_counter() - w0)
         best_cpu = min(best_cpu, time.process_time() - c0)
     return n_rays / best_wall, n_rays / best_cpu
@@ -242,7 +237,8 @@ def main(argv=None):
         m = 1e-6
         bake = (f"{r['bake_rays_per_s'] * m:6.2f} {r['bake_fraction']:5.0%}" if "bake_fraction" in r
                 else f"{'-':>6s} {'-':>5s}")
-        print(f"{name:9s} {args.res:5d} {r['rays'] * m:6.2f} | {r['embree_1_cpu'] * m:11.2f} {r['embree_n_wall'] * m:10.2f} "
+        print(f"{name:9s} {args.res:5d} {r['rays'] * m:6.2f} | {r['embree_1_cpu'] * m:11.2f} "
+              f"{r['embree_n_wall'] * m:10.2f} "
               f"{r['trivial_1_cpu'] * m:12.2f} {r['ceiling'] * m:8.2f} | {r['ours_1_cpu'] * m:9.2f} "
               f"{r['ours_n_wall'] * m:8.2f} {r['ours_trace_fraction']:5.0%} | {bake}  "
               f"{r['load_1min_before']:.2f}-{r['load_1min_after']:.2f}", flush=True)

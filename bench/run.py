@@ -49,6 +49,17 @@ def _cpu_jiffies():
     return sum(fields) - idle, sum(fields)
 
 
+def _vm_hwm_kb(pid):
+    """Peak resident set (kB) of a running process from /proc (0 where unavailable)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0
+
+
 def run_measured(cmd, log_path, timeout=None, env=None):
     """Run ``cmd`` as a child; its wall time, CPU time and peak RSS (this child and its children).
 
@@ -64,10 +75,12 @@ def run_measured(cmd, log_path, timeout=None, env=None):
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
         timed_out = False
         deadline = None if timeout is None else t0 + timeout
+        hwm = 0
         while True:
             pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
             if pid:
                 break
+            hwm = max(hwm, _vm_hwm_kb(proc.pid))
             if deadline is not None and time.perf_counter() > deadline:
                 proc.kill()
                 timed_out = True
@@ -83,7 +96,10 @@ def run_measured(cmd, log_path, timeout=None, env=None):
         hz = os.sysconf("SC_CLK_TCK")
         busy = (jiffies1[0] - jiffies0[0]) / hz
         others = max(0.0, busy - cpu) / wall
-    return {"rc": proc.returncode, "wall_s": wall, "cpu_s": cpu, "peak_rss_mb": usage.ru_maxrss / 1024.0,
+    # the child's own peak after exec (VmHWM); ru_maxrss also counts the pages it shared with this
+    # driver between fork and exec (the driver holds the ground truth: up to 0.5 GB at 2048²)
+    peak_kb = hwm if hwm else usage.ru_maxrss
+    return {"rc": proc.returncode, "wall_s": wall, "cpu_s": cpu, "peak_rss_mb": peak_kb / 1024.0,
             "load_1min": load, "others_cpu": others, "timed_out": timed_out}
 
 
@@ -248,6 +264,24 @@ def timings_only(tool, out):
     return {"stages_s": timings, "diagnostics_s": info.get("diagnostics_s", 0.0)}
 
 
+def _add_ceiling(row, case_name, res):
+    """Embree's ceiling for the case's rays on this machine, measured now (bench/bench_rays.py), and
+    ours' ray stage as a fraction of it."""
+    from bench import bench_rays
+    from pipeline.bake.rays import available_cpus
+
+    threads = available_cpus()
+    m = bench_rays.measure(case_name, res, threads, repeat=2, bake=False)
+    row["ray_ceiling"] = {k: m[k] for k in ("embree_1_cpu", "embree_n_wall", "trivial_1_cpu", "ours_1_cpu",
+                                            "ours_n_wall", "ceiling", "rays", "threads")}
+    row["ray_ceiling_mrays_per_s"] = m["ceiling"] / 1e6
+    if row.get("mrays_per_s"):
+        row["ray_fraction"] = row["mrays_per_s"] / row["ray_ceiling_mrays_per_s"]
+    print(f"  ceiling: Embree {m['embree_1_cpu'] / 1e6:.2f} Mrays/s per core x {threads} = "
+          f"{m['ceiling'] / 1e6:.2f}; ours' ray stage {row.get('mrays_per_s') or 0:.2f} = "
+          f"{row.get('ray_fraction', 0):.0%}", flush=True)
+
+
 # ----------------------------------------------------------------------------------- reporting
 
 def _fmt(value, spec):
@@ -255,15 +289,17 @@ def _fmt(value, spec):
 
 
 def print_table(rows):
-    head = ("case", "res", "tool", "wall s", "bake s", "Mrays/s", "peak MB", "h err mean", "h err p99",
+    head = ("case", "res", "tool", "wall s", "bake s", "Mrays/s", "of ceiling", "peak MB", "h err mean", "h err p99",
             "n p50 deg", "n p99 deg", "miss %", "others cpu")
     lines = [head]
     for r in rows:
         if r.get("error"):
-            lines.append((r["case"], str(r["resolution"]), r["tool"], "error: " + r["error"]) + ("",) * 9)
+            lines.append((r["case"], str(r["resolution"]), r["tool"], "error: " + r["error"]) + ("",) * 10)
             continue
+        frac = r.get("ray_fraction")
         lines.append((r["case"], str(r["resolution"]), r["tool"], _fmt(r["wall_s"], ".2f"),
                       _fmt(r.get("stages_total_s"), ".2f"), _fmt(r.get("mrays_per_s"), ".2f"),
+                      "-" if frac is None else f"{frac:.0%}",
                       _fmt(r["peak_rss_mb"], ".0f"), _fmt(r.get("height_err_mean"), ".2e"),
                       _fmt(r.get("height_err_p99"), ".2e"), _fmt(r.get("normal_err_deg_p50"), ".3f"),
                       _fmt(r.get("normal_err_deg_p99"), ".3f"),
@@ -281,6 +317,39 @@ def print_stages(rows):
         if r.get("stages_s"):
             parts = ", ".join(f"{k} {v:.2f}" for k, v in r["stages_s"].items())
             print(f"{r['case']} {r['resolution']} {r['tool']}: {parts}")
+
+
+def markdown_table(rows):
+    """The README's speed table: one line a (case, resolution, tool)."""
+    lines = ["| case | map | tool | whole command, s | peak RSS, MB | Mrays/s | of Embree's ceiling | "
+             "height error, mean | normal error p50 / p99, deg | load |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if r.get("error"):
+            continue
+        frac = r.get("ray_fraction")
+        lines.append(f"| {r['case']} | {r['resolution']}² | {r['tool']} | {r['wall_s']:.2f} | {r['peak_rss_mb']:.0f} | "
+                     f"{_fmt(r.get('mrays_per_s'), '.2f')} | {'-' if frac is None else f'{frac:.0%}'} | "
+                     f"{_fmt(r.get('height_err_mean'), '.1e')} | {_fmt(r.get('normal_err_deg_p50'), '.3f')} / "
+                     f"{_fmt(r.get('normal_err_deg_p99'), '.3f')} | {r['load_1min']:.2f} |")
+    return "\n".join(lines)
+
+
+def speedups(rows):
+    """(case, res, tool, wall ratio tool / ours, load) for every peer that ran beside ours."""
+    ours = {(r["case"], r["resolution"]): r for r in rows if r["tool"] == "ours" and not r.get("error")}
+    out = []
+    for r in rows:
+        base = ours.get((r["case"], r["resolution"]))
+        if r["tool"] != "ours" and base and not r.get("error"):
+            out.append((r["case"], r["resolution"], r["tool"], r["wall_s"] / base["wall_s"],
+                        max(r["load_1min"], base["load_1min"])))
+    return out
+
+
+def print_speedups(rows):
+    for case, res, tool, ratio, load in speedups(rows):
+        print(f"{case} {res}: ours is {ratio:.1f}x faster than {tool} (whole command; load up to {load:.2f})")
 
 
 def plot(rows, path):
@@ -338,6 +407,8 @@ def _parse(argv):
     p.add_argument("--results", default=str(cases_mod.RESULTS_DIR), help="output folder")
     p.add_argument("--keep", action="store_true", help="keep every tool's output maps")
     p.add_argument("--no-truth", action="store_true", help="time only: no ground truth, no scores")
+    p.add_argument("--no-ceiling", action="store_true",
+                   help="skip measuring Embree's ceiling for ours' rays (bench/bench_rays.py, ~10 s a case)")
     return p.parse_args(argv)
 
 
@@ -389,7 +460,8 @@ def main(argv=None):
                        "command": cmd, "truth_s": truth_s, **m}
                 if m["rc"] != 0:
                     tail = (work / f"{case_name}-{res}-{tool}.log").read_text()[-400:].strip()
-                    row["error"] = "timed out" if m["timed_out"] else f"exit {m['rc']}: {tail.splitlines()[-1] if tail else ''}"
+                    last = tail.splitlines()[-1] if tail else ""
+                    row["error"] = "timed out" if m["timed_out"] else f"exit {m['rc']}: {last}"
                 else:
                     try:
                         if truth is None:
@@ -413,6 +485,8 @@ def main(argv=None):
                     best = row
                 if not args.keep:
                     shutil.rmtree(out, ignore_errors=True)
+            if tool == "ours" and not args.no_ceiling and not best.get("error"):
+                _add_ceiling(best, case_name, res)
             rows.append(best)
         reference = evaluate.reference_accuracy(truth) if truth is not None else {}
         if reference:
@@ -424,6 +498,7 @@ def main(argv=None):
     print_table(table_rows)
     print()
     print_stages(table_rows)
+    print_speedups(table_rows)
     for r in rows:
         if r["tool"] == "reference":
             ref = r["reference"]
@@ -433,7 +508,10 @@ def main(argv=None):
     report = {"created": stamp, "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
                                             "processor": platform.processor(), "python": platform.python_version()},
               "args": {k: v for k, v in vars(args).items()},
-              "cases": {c: cases_mod.build_case(c).to_dict() for c in args.cases}, "rows": rows}
+              "cases": {c: cases_mod.build_case(c).to_dict() for c in args.cases}, "rows": rows,
+              "speedups": [dict(zip(("case", "resolution", "tool", "ratio", "load_1min"), s))
+                           for s in speedups(table_rows)]}
+    (results / f"bench-{stamp}.md").write_text(markdown_table(table_rows) + "\n")
     json_path = results / f"bench-{stamp}.json"
     json_path.write_text(json.dumps(report, indent=2, default=str))
     shutil.copyfile(json_path, results / "latest.json")

@@ -1,12 +1,15 @@
 """``parallax bake`` and ``parallax demo``: arguments -> BakeConfig -> pipeline.bake.bake."""
 
+from __future__ import annotations
+
+import argparse
 import os
 
 from pipeline.bake.config import BakeConfig
 from pipeline.errors import UserError
 
 
-def register(sub):
+def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bake", help="bake height/depth/normal maps from a high-poly onto a low-poly",
                        description="Bake HIGH onto a low-poly (LOW, or HIGH decimated) and write a packed "
                                    "asset folder: GLB with tangents, 16-bit maps, asset.json.")
@@ -17,7 +20,7 @@ def register(sub):
                      help="decimate HIGH to this many faces when no --low (default 2000)")
     p.add_argument("--decimator", choices=("pymeshlab", "fast"), default="pymeshlab",
                    help="decimation backend when no --low: pymeshlab (default) or fast "
-                        "(fast-simplification, about 20x faster on million-face scans)")
+                        "(fast-simplification, about 13x faster on million-face scans)")
     p.add_argument("--out", required=True,
                    help="output asset folder: new, empty, or an earlier asset (its files are replaced, "
                         "anything else in it is kept); swapped in whole at the end")
@@ -36,7 +39,7 @@ def register(sub):
     d.set_defaults(func=run_demo)
 
 
-def add_bake_options(p):
+def add_bake_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resolution", type=int, default=1024, help="map width = height in texels (default 1024)")
     p.add_argument("--padding", type=int, help="texels filled beyond chart edges (default 16, at most "
                                                "half the resolution)")
@@ -73,7 +76,7 @@ def add_bake_options(p):
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
 
-def config_from_args(args):
+def config_from_args(args: argparse.Namespace) -> BakeConfig:
     if args.cage and not args.low:
         raise UserError("--cage needs --low (a cage is the low-poly with its vertices moved)")
     return BakeConfig(high=args.high, out=args.out, low=args.low, target_faces=args.target_faces,
@@ -88,7 +91,7 @@ def config_from_args(args):
                       force=getattr(args, "force", False))
 
 
-def print_outputs(manifest, quiet=False):
+def print_outputs(manifest: dict, quiet: bool = False) -> None:
     if quiet:
         return
     folder = manifest["_dir"]
@@ -103,7 +106,7 @@ def print_outputs(manifest, quiet=False):
     print("time per stage: " + ", ".join(f"{k} {v:.2f}s" for k, v in st["timings_s"].items()))
 
 
-def run_bake(args):
+def run_bake(args: argparse.Namespace) -> int:
     from pipeline.asset.output import check_output
     from pipeline.bake import bake
 
@@ -114,7 +117,7 @@ def run_bake(args):
     return 0
 
 
-def run_demo(args):
+def run_demo(args: argparse.Namespace) -> int:
     from pipeline.bake import bake
     from pipeline.bake.samples import ensure_sample_assets
 

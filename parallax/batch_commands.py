@@ -4,6 +4,9 @@ Exit codes: 0 every asset baked (or up to date) and passed its checks, 1 an asse
 failed its checks, 2 it could not run (bad library file or arguments; nothing baked).
 """
 
+from __future__ import annotations
+
+import argparse
 import sys
 
 EPILOG = """library file (TOML):
@@ -19,7 +22,7 @@ OUT/report.html. See docs/BATCH.md.
 exit status: 0 all baked and checked, 1 an asset failed or failed its checks, 2 could not run."""
 
 
-def register(sub):
+def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``batch`` subcommand."""
     import argparse
 
@@ -75,7 +78,7 @@ class _Progress:
             self.bar.stop()
 
 
-def run_batch_command(args):
+def run_batch_command(args: argparse.Namespace) -> int:
     """``parallax batch``: returns the exit code."""
     from parallax.batch import RunOptions, load_library, run_batch
 

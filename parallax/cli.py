@@ -12,6 +12,8 @@ as ``error: unexpected <Type>: <message>`` with the traceback only under ``--deb
 ``PARALLAX_DEBUG=1``).
 """
 
+from __future__ import annotations
+
 import argparse
 import importlib
 import os
@@ -38,12 +40,12 @@ class Interrupted(KeyboardInterrupt):
     """SIGTERM or SIGHUP, raised in the main thread like SIGINT's KeyboardInterrupt (so every
     ``finally`` and staging clean-up runs)."""
 
-    def __init__(self, signum):
+    def __init__(self, signum: int) -> None:
         super().__init__(signum)
         self.signum = signum
 
 
-def build_parser():
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="parallax",
         description="Bake parallax-mapping assets from high-poly meshes, view and check them.")
@@ -109,7 +111,7 @@ def _report_unexpected(exc, debug):
           file=sys.stderr)
 
 
-def main(argv=None):
+def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the process exit code (0 ok, 1 a check failed, 2 could not run,
     128 + N stopped by signal N)."""
     argv, debug = _split_debug(argv)

@@ -1,9 +1,13 @@
 """``parallax export``: a baked asset folder -> the files each game engine loads directly."""
 
+from __future__ import annotations
+
+import argparse
+
 from pipeline.export.registry import ENGINE_NAMES
 
 
-def register(sub):
+def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``export`` parser to ``sub``."""
     p = sub.add_parser("export", help="export an asset for Godot, Unity, Unreal, Bevy, three.js or Blender",
                        description="Write what an engine loads directly (materials, converted scales, maps in "
@@ -16,7 +20,7 @@ def register(sub):
     p.set_defaults(func=run_export)
 
 
-def run_export(args):
+def run_export(args: argparse.Namespace) -> int:
     import sys
 
     from pipeline.export.registry import export

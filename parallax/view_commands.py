@@ -4,14 +4,26 @@ SOURCE is a baked asset folder (with ``asset.json``); without it the texture-set
 (``--albedo/--normal/--depth|--height``, each ``FILE`` or ``FILE:r|g|b|a``) go on the plane.
 """
 
+from __future__ import annotations
+
+import argparse
 import math
 import os
 import sys
 import warnings
+from typing import TYPE_CHECKING
 
 from pipeline.errors import UserError
 from viewer.settings import RenderSettings, flag_fields
 from viewer.techniques import HIGH, TECHNIQUE_NAMES
+
+if TYPE_CHECKING:
+    import moderngl
+
+    from viewer.geometry import SurfaceMesh
+    from viewer.highpoly import HighReference
+    from viewer.offscreen import RenderResult
+    from viewer.scene import Scene
 
 SOURCE_EPILOG = ("SOURCE: a baked asset folder (asset.json), or a .glb / .gltf file on its own (ours, even after "
                  "glTF tools, keeps its depth in the normal texture's alpha and renders every technique; any other "
@@ -22,7 +34,7 @@ SOURCE_EPILOG = ("SOURCE: a baked asset folder (asset.json), or a .glb / .gltf f
                  "Maps of different sizes: a warning, and the depth map is resampled to the normal map's size.")
 
 
-def register(sub):
+def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``view``, ``render`` and ``compare`` parsers to ``sub``."""
     view = sub.add_parser("view", help="interactive window: every technique, debug views, screenshots",
                           description="Open a window (moderngl-window) showing SOURCE with a parallax "
@@ -86,7 +98,7 @@ def _high_argument(p, what):
                    help=f"the high-poly mesh the asset was baked from (checked against the manifest's sha256): {what}")
 
 
-def load_high_arg(args, scene):
+def load_high_arg(args: argparse.Namespace, scene: Scene) -> HighReference | None:
     """The --high mesh (a HighReference) checked against the scene's manifest, or None."""
     if getattr(args, "high", None) is None:
         return None
@@ -134,12 +146,12 @@ def _optional_type(f):
     return next(t for t in getattr(f.type, "__args__", (f.type,)) if t is not type(None))
 
 
-def settings_from_args(args):
+def settings_from_args(args: argparse.Namespace) -> RenderSettings:
     """RenderSettings from parsed arguments: every field with a flag (absent flags keep the default)."""
     return RenderSettings(**{f.name: getattr(args, f.name) for f in flag_fields() if hasattr(args, f.name)})
 
 
-def scene_from_args(args):
+def scene_from_args(args: argparse.Namespace) -> Scene:
     """The Scene that SOURCE / the texture-set flags name."""
     from viewer.scene import load_scene
 
@@ -161,7 +173,9 @@ class _PrintedWarnings:
         return self._catch.__exit__(*exc)
 
 
-def render_image(scene, technique, size, angle, azimuth=0.0, settings=None, ctx=None, high=None):
+def render_image(scene: Scene, technique: str, size: int, angle: float, azimuth: float = 0.0,
+                 settings: RenderSettings | None = None, ctx: moderngl.Context | None = None,
+                 high: SurfaceMesh | None = None) -> RenderResult:
     """One headless frame with the guards of ``parallax render``.
 
     ``high`` (a SurfaceMesh) is the mesh the technique ``high`` draws.
@@ -209,27 +223,27 @@ POLAR_RANGE = "0 <= angle < 90 (degrees from the surface normal; --azimuth turns
 MAX_GRID = 2048
 
 
-def check_polar(value, flag):
+def check_polar(value: float, flag: str) -> float:
     """A camera polar angle as ``render`` and ``compare`` both take it: 0 <= angle < 90 degrees."""
     if not (math.isfinite(value) and 0.0 <= value < 90.0):
         raise UserError(f"{flag} {value:g} is out of range: use {POLAR_RANGE}")
     return value
 
 
-def check_int_range(value, flag, lo, hi, unit=""):
+def check_int_range(value: int, flag: str, lo: int, hi: int, unit: str = "") -> int:
     """``lo <= value <= hi`` or a UserError in the options' common style."""
     if not (lo <= value <= hi):
         raise UserError(f"{flag} {value} is out of range: use {lo} .. {hi}{unit}")
     return value
 
 
-def check_finite(value, flag):
+def check_finite(value: float, flag: str) -> float:
     if not math.isfinite(value):
         raise UserError(f"{flag} {value} is not a finite number of degrees")
     return value
 
 
-def check_output_file(path, flag="--out"):
+def check_output_file(path: str, flag: str = "--out") -> None:
     """An image to write: not empty, not a folder, in an existing writable folder."""
     if not str(path).strip():
         raise UserError(f"{flag} is empty: give the PNG file to write, e.g. {flag} render.png")
@@ -243,7 +257,7 @@ def check_output_file(path, flag="--out"):
         raise UserError("output folder is read-only or not writable: choose another " + flag, folder)
 
 
-def check_output_folder(path, flag="--out"):
+def check_output_folder(path: str, flag: str = "--out") -> None:
     """A folder to write into (created): not empty, not an existing file, not under a file."""
     if not str(path).strip():
         raise UserError(f"{flag} is empty: give the folder to write, e.g. {flag} compare_out")
@@ -259,7 +273,7 @@ def check_output_folder(path, flag="--out"):
         raise UserError(f"output folder is read-only or not writable: choose another {flag}", probe)
 
 
-def run_render(args):
+def run_render(args: argparse.Namespace) -> int:
     from pipeline.asset.images import write_png
 
     check_polar(args.angle, "--angle")
@@ -285,7 +299,7 @@ def run_render(args):
     return 0
 
 
-def parse_angles(text):
+def parse_angles(text: str) -> tuple[float, ...]:
     """'0,30,60' -> (0.0, 30.0, 60.0)."""
     try:
         angles = tuple(float(a) for a in str(text).split(",") if a.strip())
@@ -296,7 +310,7 @@ def parse_angles(text):
     return angles
 
 
-def run_compare(args):
+def run_compare(args: argparse.Namespace) -> int:
     from viewer.compare import compare
     from viewer.techniques import technique_names
 
@@ -318,7 +332,7 @@ def run_compare(args):
     return 0
 
 
-def run_view(args):
+def run_view(args: argparse.Namespace) -> int:
     from viewer.app import run_viewer
 
     try:
@@ -336,7 +350,7 @@ def run_view(args):
                       high=high.mesh if high is not None else None)
 
 
-def check_display(window):
+def check_display(window: str) -> None:
     """Before opening a window: its toolkit is installed and (on X11 / Wayland systems) a display
     is reachable, each with a message saying what to do.
     """

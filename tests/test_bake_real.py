@@ -63,6 +63,26 @@ def test_atlas_covers_most_of_the_texture(name):
     assert 0.5 < stats["atlas_utilization"] <= 1.0 and stats["pack_resolution"] == 1024
 
 
+@pytest.mark.parametrize("name", ["teapot.obj", "spot/spot_triangulated.obj"])
+def test_atlas_does_not_depend_on_units(name):
+    """The same decimated mesh in units 100 x larger (metres instead of centimetres): xatlas' own
+    scale estimate saturates on small meshes and packed spot into a tenth of the atlas (0.10 covered
+    before, teapot 0.35); the unwrap scales small meshes up and fills an underfilled atlas, so the
+    coverage stays >= 0.60 at 2048² (measured 0.629 / 0.613, as at unit scale 0.629 / 0.628)."""
+    from pipeline.bake.unwrap import covered_fraction, unwrap
+
+    mesh = load_mesh(mesh_file(name))
+    pos, faces = decimate(mesh.positions, mesh.faces, 2000)
+    pos = pos * 0.01
+    vmap, new_faces, uvs, stats = unwrap(pos, faces, smooth_normals(pos, faces), 2048)
+    assert covered_fraction(uvs, new_faces, 2048) >= 0.60, stats
+    assert stats["position_scale"] > 1.0 or stats["fill_scale"] > 1.0
+    assert uvs.min() >= 0 and uvs.max() <= 1 and np.array_equal(np.sort(np.unique(vmap)), np.unique(faces))
+    # texels per unit are reported in the mesh's own units: 100 x those of the unit-scale mesh's range
+    extent = np.ptp(pos, axis=0).max()
+    assert 0.2 * 2048 / extent < stats["texels_per_unit"] < 5 * 2048 / extent
+
+
 def spikes(x, y):
     """A gentle wave and three cones 0.02 wide rising 0.3 (6 x the wave): 0.09 % of the area."""
     h = 0.05 * np.sin(np.pi * x) * np.cos(0.5 * np.pi * y) ** 2
@@ -148,6 +168,14 @@ def test_flat_shaded_soup_warns_and_smooth_welds(teapot_low, capsys):
     np.maximum.at(spread, group, np.linalg.norm(glb.normals - glb.normals[np.unique(group, return_index=True)[1]][group],
                                                 axis=1))
     assert spread.max() < 1e-4
+    # a flat plane split per face is no problem: its face normals are its smooth normals
+    quad = tmp / "quad_soup.obj"
+    quad.write_text("".join(f"v {x:g} {y:g} 0\nvt {(x + 1) / 2:g} {(y + 1) / 2:g}\n" for x, y, _ in QUAD[[0, 1, 2, 0, 2, 3]])
+                    + "vn 0 0 1\nf 1/1/1 2/2/1 3/3/1\nf 4/4/1 5/5/1 6/6/1\n")
+    pos_w, faces_w = grid_mesh(21, lambda x, y: 0.02 * x * y)
+    plane = bake(BakeConfig(high=write_obj(tmp / "wave.obj", pos_w, faces_w), low=str(quad), out=str(tmp / "plane"),
+                            resolution=32, quiet=True))
+    assert plane["inputs"]["low"]["normals_source"] == "file" and "flat_shaded_low" not in codes(plane)
 
 
 def test_meshes_in_different_frames_warn(teapot_low):
@@ -193,3 +221,43 @@ def test_reference_mesh_in_asset(tmp_path):
 def test_new_options_are_validated(changes, words, tmp_path):
     with pytest.raises(UserError, match=words):
         BakeConfig(high="h.obj", out=str(tmp_path / "o"), **changes)
+
+
+def test_fallback_and_rejection_do_not_depend_on_tiles_or_threads(tmp_path, monkeypatch):
+    """The post-pass (rejection, closest-point fallback) decides each texel from the full grid:
+    spot on its cage (fallback texels) and the teapot (rejected texels) bake to the same bytes with
+    16-row tiles on one thread as with the defaults."""
+    from pipeline.asset.files import file_sha256
+
+    cases = {"spot": (mesh_file("spot/spot_triangulated.obj"), ["--low", str(mesh_file("spot/spot_control_mesh.obj"))]),
+             "teapot": (mesh_file("teapot.obj"), ["--uv-quality", "best"])}
+    for name, (high, extra) in cases.items():
+        hashes = []
+        for threads, tile in ((None, 512), ("1", 16)):
+            if threads:
+                monkeypatch.setenv("PARALLAX_THREADS", threads)
+            out = tmp_path / f"{name}{tile}"
+            assert main(["bake", str(high), *extra, "--out", str(out), "--resolution", "256", "--tile", str(tile),
+                         "--quiet"]) == 0
+            m = json.load(open(out / "asset.json"))
+            hashes.append({k: file_sha256(out / v["path"]) for k, v in m["files"].items() if k != "mesh"})
+            st = m["stats"]
+        monkeypatch.delenv("PARALLAX_THREADS", raising=False)
+        assert st["fallback_closest"] + st["rejected_strays"] > 0, name  # the post-pass did something
+        assert hashes[0] == hashes[1], name
+
+
+def test_mixed_winding_turns_the_facing_test_off(tmp_path, scaled_cube):
+    """The bumpy cube with a fifth of its faces flipped: the probes see both windings, the facing
+    test is off (it would drop the flipped fifth), and the bake says so; intact, it is on."""
+    mesh = load_mesh(mesh_file("bumpy-cube.obj"))
+    faces = mesh.faces.copy()
+    flip = np.random.default_rng(6).random(len(faces)) < 0.2
+    faces[flip] = faces[flip][:, ::-1]
+    flipped = write_obj(tmp_path / "flipped.obj", mesh.positions, faces)
+    m = bake(BakeConfig(high=flipped, low=scaled_cube, out=str(tmp_path / "a"), resolution=64, quiet=True))
+    assert m["stats"]["high_winding"] == "mixed" and "mixed_winding" in codes(m)
+    assert m["stats"]["backfacing_samples"] == 0 and m["stats"]["miss_rate"] < 0.01
+    ok = bake(BakeConfig(high=str(mesh_file("bumpy-cube.obj")), low=scaled_cube, out=str(tmp_path / "b"),
+                         resolution=64, quiet=True))
+    assert ok["stats"]["high_winding"] == "outward" and "mixed_winding" not in codes(ok)

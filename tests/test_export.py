@@ -234,8 +234,8 @@ def test_blender_script_compiles_with_the_displacement_values(brick, exported):
 
 
 def _bpy_python():
-    """A Python with bpy: $PARALLAX_BPY_PYTHON, else this one if it has bpy (bpy pins numpy < 2, so
-    it usually lives in its own venv: pip install bpy==5.0.1)."""
+    """A Python with bpy: $PARALLAX_BPY_PYTHON, this one if it has bpy, else the repository's
+    ``.venv-bpy`` (tools/setup.sh; bpy pins numpy < 2, so it lives in a venv of its own)."""
     import importlib.util
 
     other = os.environ.get("PARALLAX_BPY_PYTHON")
@@ -243,6 +243,9 @@ def _bpy_python():
         return other
     if importlib.util.find_spec("bpy") is not None:
         return sys.executable
+    own = Path(__file__).resolve().parents[1] / ".venv-bpy" / "bin" / "python"  # made by tools/setup.sh
+    if own.is_file():
+        return str(own)
     pytest.skip("bpy is not installed: set PARALLAX_BPY_PYTHON to a Python with `pip install bpy==5.0.1`")
 
 

@@ -6,7 +6,7 @@ import stat
 import numpy as np
 import pytest
 
-from pipeline.asset.files import atomic_path, atomic_write, file_sha256, make_temp_dir
+from pipeline.asset.files import atomic_path, atomic_write, file_sha256
 from pipeline.geometry.components import connected_components, face_groups
 from pipeline.geometry.normals import face_cross, smooth_normals, weld_positions
 
@@ -79,12 +79,10 @@ def test_atomic_files_follow_the_umask(tmp_path):
     try:
         path = atomic_write(tmp_path / "sub" / "x.bin", b"abc")
         assert stat.S_IMODE(os.stat(path).st_mode) == 0o640
-        folder = make_temp_dir(str(tmp_path), ".t-")
-        assert stat.S_IMODE(os.stat(folder).st_mode) == 0o750
     finally:
         os.umask(old)
     assert file_sha256(path) == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
     with pytest.raises(RuntimeError), atomic_path(tmp_path / "y.bin") as tmp:
         open(tmp, "wb").write(b"half")
         raise RuntimeError("writer failed")
-    assert sorted(os.listdir(tmp_path)) == sorted(["sub", os.path.basename(folder)])  # no y.bin, no temp
+    assert sorted(os.listdir(tmp_path)) == ["sub"]  # no y.bin, no temp

@@ -116,6 +116,7 @@ def test_check_that_runs_out_of_memory_exits_2(tmp_path, capsys, monkeypatch):
         raise MemoryError()
 
     monkeypatch.setattr(images, "read_image", no_memory)
+    monkeypatch.setattr(images, "read_image_rows", no_memory)  # the checks stream maps in bands
     code, out, err = run(["check", tmp_path / "asset", "-q"], capsys)
     assert code == 2, (out, err)
     assert "ERROR" in err and "MemoryError" in err

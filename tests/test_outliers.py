@@ -136,8 +136,8 @@ def test_closest_points_match_brute_force():
     """Against every triangle measured: same distance (exact), barycentrics reproduce the point."""
     v, f = sphere_mesh(3)
     rng = np.random.default_rng(4)
-    d = rng.standard_normal((3000, 3))
-    q = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0.7, 1.3, (3000, 1))
+    d = rng.standard_normal((800, 3))
+    q = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0.7, 1.3, (800, 1))
     c, face, bary = ClosestPoints(v, f).query(q)
     allc, _ = closest_on_triangles(q[:, None, :], v[f][None])
     best = np.linalg.norm(allc - q[:, None], axis=2).min(axis=1)

@@ -75,3 +75,16 @@ def test_nearest_source_against_its_definition(padding):
     image = np.where(source, np.arange(source.size).reshape(source.shape), -1)
     pad(image, target, nearest)
     assert (image.reshape(-1)[target] == ref_n).all()
+
+
+def test_scipy_fallback_is_the_same(monkeypatch):
+    from pipeline.geometry import padding
+
+    rng = np.random.default_rng(5)
+    source = rng.random((80, 120)) < 0.01
+    fill_a, fill_b = np.zeros_like(source), np.zeros_like(source)
+    compiled = padding.feature_transform(source, fill_a, radius=6)
+    monkeypatch.setattr(padding, "_kernels", lambda: None)
+    fallback = padding.feature_transform(source, fill_b, radius=6)
+    np.testing.assert_array_equal(compiled, fallback)
+    np.testing.assert_array_equal(fill_a, fill_b)

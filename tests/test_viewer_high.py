@@ -275,3 +275,39 @@ def test_a_bare_glb_brings_its_reference_depth(spot_control, tmp_path):
     assert scene.manifest is None
     assert scene.reference_depth == pytest.approx(manifest["parallax"]["depth_of_zero_height"], abs=1e-6)
     assert 0.3 < scene.reference_depth < 0.9
+
+
+@pytest.fixture(scope="module")
+def teapot_decimated(tmp_path_factory):
+    """The teapot (tests/data) baked onto its 2000-face decimation at 512²."""
+    folder = tmp_path_factory.mktemp("teapot") / "asset"
+    assert main(["bake", str(mesh_file("teapot.obj")), "--out", str(folder), "--resolution", "512", "--quiet",
+                 "--target-faces", "2000"]) == 0
+    return folder
+
+
+def test_pom_and_cone_are_no_worse_than_normal_mapping_on_the_decimated_teapot(gl_ctx, teapot_decimated):
+    """Against the high-poly, the manifest's height scale and d0, 30 and 60 deg, mean of 4 azimuths
+    (measured at 128 px: normal 0.94034 / 0.95713, pom 0.94035 / 0.95715, cone 0.94034 / 0.95715,
+    pom ignoring d0 0.94020 / 0.95696; a 1024² bake at 256 px: normal 0.93430 / 0.95046, pom
+    0.93432 / 0.95049, cone 0.93433 / 0.95046). The relief of a decimation is thin (d0 = 0.67,
+    0.0057 uv), so parallax changes little, but it must not lose; ignoring d0 does."""
+    scene = flat_albedo_scene(load_scene(str(teapot_decimated)))
+    high = load_high(mesh_file("teapot.obj"), scene.manifest).mesh
+    variants = {"normal": ("normal", RenderSettings()), "pom": ("pom", RenderSettings()),
+                "cone": ("cone", RenderSettings()), "ignored": ("pom", RenderSettings(reference_depth=0.0))}
+    renderer = Renderer(gl_ctx, scene, high=high)
+    try:
+        for angle in (30.0, 60.0):
+            scores = {k: [] for k in variants}
+            for azimuth in (0.0, 90.0, 180.0, 270.0):
+                camera = scene.camera(angle, azimuth, fit=True)
+                reference = render_offscreen(renderer, "high", camera, (128, 128))
+                for key, (name, settings) in variants.items():
+                    image = render_offscreen(renderer, name, camera, (128, 128), settings)
+                    scores[key].append(covered_ssim(image, reference))
+            mean = {k: float(np.mean(v)) for k, v in scores.items()}
+            assert mean["pom"] >= mean["normal"] - 1e-4 and mean["cone"] >= mean["normal"] - 1e-4, (angle, mean)
+            assert mean["ignored"] < mean["pom"], (angle, mean)
+    finally:
+        renderer.release()

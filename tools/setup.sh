@@ -34,6 +34,14 @@ fi
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -e '.[test,viewer,bench]'  # everything: the README's two commands
 
+# Blender as a Python module, for the test that runs `parallax export --engine blender`'s script in
+# Blender itself: bpy pins numpy < 2 (the project needs >= 2), so it gets a venv of its own.
+# PARALLAX_NO_BLENDER=1 skips it (about 1 GB; the test then skips, saying so).
+if [ "${PARALLAX_NO_BLENDER:-0}" != "1" ] && [ "$("$PY" -c 'import sys; print(sys.version_info[:2] == (3, 11))')" = "True" ]; then
+  [ -x .venv-bpy/bin/python ] || "$PY" -m venv .venv-bpy
+  .venv-bpy/bin/python -m pip install -q bpy==5.0.1 || echo "warning: pip install bpy failed; the Blender export test will skip" >&2
+fi
+
 if command -v npm >/dev/null 2>&1 && [ -f tools/package.json ]; then
   (cd tools && npm install --silent --no-audit --no-fund >/dev/null) || echo "warning: npm install in tools/ failed; parallax check skips gltf-validator, export --engine three needs three" >&2
 fi

@@ -28,9 +28,12 @@ Esc                     quit
 ======================  =====================================================================
 """
 
+from __future__ import annotations
+
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import moderngl
 import moderngl_window
@@ -42,6 +45,11 @@ from viewer.shaders import build_program
 from viewer.techniques import TECHNIQUES
 from viewer.techniques import technique as lookup_technique
 
+if TYPE_CHECKING:
+    from viewer.camera import OrbitCamera
+    from viewer.geometry import SurfaceMesh
+    from viewer.scene import Scene
+
 KEY_HELP = __doc__[__doc__.index("Keys"):]
 LIGHT_ORBIT_DEG_PER_S = 40.0
 POLAR_LIMIT = 89.0
@@ -49,7 +57,7 @@ PLANAR_COS = 0.9998    # every normal within ~1 deg of the mean: a flat asset, s
 FRAME_TIME_SMOOTHING = 0.1  # weight of the newest frame in the HUD's running mean
 
 
-def is_planar(scene):
+def is_planar(scene: Scene) -> bool:
     """True for the lecture's plane and for flat assets (all normals within ~1 deg of their mean):
     surfaces that only have a front, for which the camera's polar angle stays below 90 deg."""
     if scene.is_plane:
@@ -101,7 +109,7 @@ class ViewState:
     draw_ms: float | None = None
     defaults: dict = field(default_factory=dict)
 
-    def record_times(self, frame_ms=None, draw_ms=None):
+    def record_times(self, frame_ms: float | None = None, draw_ms: float | None = None) -> None:
         """Fold one frame's times (ms; None = not measured) into the HUD's running means."""
         def mean(old, new):
             if new is None or not np.isfinite(new) or new <= 0.0:
@@ -111,7 +119,7 @@ class ViewState:
         self.frame_ms = mean(self.frame_ms, frame_ms)
         self.draw_ms = mean(self.draw_ms, draw_ms)
 
-    def status_line(self):
+    def status_line(self) -> str:
         """The one text line the window shows."""
         s = self.settings
         t = lookup_technique(self.technique)
@@ -142,7 +150,7 @@ class ViewState:
         return "  |  ".join(parts)
 
 
-def apply_action(state, action, scene_discard=True):
+def apply_action(state: ViewState, action: str, scene_discard: bool = True) -> ViewState:
     """Change ``state`` for one named action (what a key does; tests call it directly).
 
     Actions: 'technique:<name>', 'scale_up', 'scale_down', 'layers_up', 'layers_down',
@@ -204,7 +212,7 @@ def apply_action(state, action, scene_discard=True):
     return state
 
 
-def build_keymap(keys):
+def build_keymap(keys: type) -> dict[tuple[int, bool], str]:
     """(key, shift) -> action for a moderngl-window key class; keys it lacks are left out."""
     table = [(f"NUMBER_{t.key}", False, f"technique:{t.name}") for t in TECHNIQUES]
     table += [(f"NUMPAD_{t.key}", False, f"technique:{t.name}") for t in TECHNIQUES]
@@ -233,7 +241,7 @@ def build_keymap(keys):
 class TextOverlay:
     """One line of text drawn with Pillow into a texture and blended over the frame."""
 
-    def __init__(self, ctx, font_size=15):
+    def __init__(self, ctx: moderngl.Context, font_size: int = 15) -> None:
         from viewer.compare import _font
 
         self.ctx = ctx
@@ -259,7 +267,7 @@ class TextOverlay:
         self.texture = self.ctx.texture((image.width, image.height), 4, data.tobytes())
         self.text = text
 
-    def draw(self, text, screen_size, x=8, y=8):
+    def draw(self, text: str, screen_size: tuple[int, int], x: int = 8, y: int = 8) -> None:
         if text != self.text:
             self._update(text)
         self.ctx.disable(moderngl.DEPTH_TEST)
@@ -291,7 +299,7 @@ class ParallaxWindow(moderngl_window.WindowConfig):
     screenshot_dir = "."
     high = None  # SurfaceMesh of the high-poly (view --high), drawn while H is on
 
-    def __init__(self, **kwargs):
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         if self.scene is None:
             raise RuntimeError("ParallaxWindow needs a scene: create it with viewer.app.window_class(scene)")
@@ -312,7 +320,7 @@ class ParallaxWindow(moderngl_window.WindowConfig):
         self._update_title()
 
     # --- events -----------------------------------------------------------------------------------
-    def on_key_event(self, key, action, modifiers):
+    def on_key_event(self, key: int, action: Any, modifiers: Any) -> None:
         if action != self.wnd.keys.ACTION_PRESS:
             return
         name = self.keymap.get((key, bool(getattr(modifiers, "shift", False)))) or self.keymap.get((key, False))
@@ -322,24 +330,24 @@ class ParallaxWindow(moderngl_window.WindowConfig):
             apply_action(self.state, name, self.scene.discard_outside)
             self._update_title()
 
-    def on_mouse_drag_event(self, x, y, dx, dy):
+    def on_mouse_drag_event(self, x: int, y: int, dx: int, dy: int) -> None:
         s = self.state
         s.azimuth_deg = (s.azimuth_deg - dx * 0.4) % 360.0
         limit = POLAR_LIMIT if self.planar else 179.0
         s.polar_deg = float(np.clip(s.polar_deg - dy * 0.4, 0.0 if self.planar else -limit, limit))
 
-    def on_mouse_scroll_event(self, x_offset, y_offset):
+    def on_mouse_scroll_event(self, x_offset: float, y_offset: float) -> None:
         self.state.zoom = float(np.clip(self.state.zoom * (1.1 ** y_offset), 0.2, 20.0))
 
-    def on_resize(self, width, height):
+    def on_resize(self, width: int, height: int) -> None:
         pass  # moderngl-window has set the viewport (in framebuffer pixels, HiDPI-aware)
 
     # --- frame ------------------------------------------------------------------------------------
-    def camera(self):
+    def camera(self) -> OrbitCamera:
         s = self.state
         return self.scene.camera(s.polar_deg, s.azimuth_deg, zoom=s.zoom)
 
-    def on_render(self, time_s, frame_time):
+    def on_render(self, time_s: float, frame_time: float) -> None:
         s = self.state
         if s.light_auto:
             s.settings = s.settings.replace(light_azimuth_deg=s.settings.light_azimuth_deg + LIGHT_ORBIT_DEG_PER_S * frame_time)
@@ -363,7 +371,7 @@ class ParallaxWindow(moderngl_window.WindowConfig):
             s.screenshot_requested = False
             s.last_screenshot = self.screenshot()
 
-    def screenshot(self, path=None):
+    def screenshot(self, path: str | None = None) -> str:
         """Write the current frame to a PNG (default ``parallax-<technique>-<time>.png``)."""
         import os
 
@@ -382,7 +390,8 @@ class ParallaxWindow(moderngl_window.WindowConfig):
         self.wnd.title = f"parallax view: {self.scene.name}: {self.state.status_line()}"
 
 
-def window_class(scene, technique="pom", settings=None, screenshot_dir=".", high=None):
+def window_class(scene: Scene, technique: str = "pom", settings: RenderSettings | None = None,
+                 screenshot_dir: str = ".", high: SurfaceMesh | None = None) -> type:
     """A :class:`ParallaxWindow` subclass bound to one scene (moderngl-window instantiates it);
     ``high``: the high-poly SurfaceMesh the H key shows (:func:`viewer.highpoly.load_high`)."""
     return type("ParallaxView", (ParallaxWindow,), {
@@ -392,7 +401,8 @@ def window_class(scene, technique="pom", settings=None, screenshot_dir=".", high
     })
 
 
-def run_viewer(scene, technique="pom", settings=None, size=(1100, 800), window="pyglet", high=None):
+def run_viewer(scene: Scene, technique: str = "pom", settings: RenderSettings | None = None,
+               size: tuple[int, int] = (1100, 800), window: str = "pyglet", high: SurfaceMesh | None = None) -> int:
     """Open the window and run until it is closed. Returns 0."""
     from viewer.context import window_config_instance
 

@@ -6,13 +6,16 @@ the texture upright (image up = +v) and at grazing angles the texture's bottom e
 Matrices go to GL as ``m.T`` bytes (GL is column-major).
 """
 
+from __future__ import annotations
+
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 
-def spherical_direction(polar_deg, azimuth_deg):
+def spherical_direction(polar_deg: float, azimuth_deg: float) -> np.ndarray:
     """Unit vector at ``polar_deg`` from +Z; azimuth 0 = towards -Y, 90 = towards +X.
 
     Returns
@@ -23,7 +26,8 @@ def spherical_direction(polar_deg, azimuth_deg):
     return np.array([math.sin(t) * math.sin(p), -math.sin(t) * math.cos(p), math.cos(t)])
 
 
-def look_at(eye, target, up):
+def look_at(eye: Sequence[float] | np.ndarray, target: Sequence[float] | np.ndarray,
+            up: Sequence[float] | np.ndarray) -> np.ndarray:
     """World -> view matrix (right-handed, the camera looks down its -Z).
 
     Returns
@@ -42,7 +46,7 @@ def look_at(eye, target, up):
     return m
 
 
-def perspective(fov_y_deg, aspect, near, far):
+def perspective(fov_y_deg: float, aspect: float, near: float, far: float) -> np.ndarray:
     """OpenGL perspective projection (clip z in [-w, w]).
 
     Returns
@@ -84,27 +88,27 @@ class OrbitCamera:
     fov_deg: float = 35.0
 
     @property
-    def eye(self):
+    def eye(self) -> np.ndarray:
         """(3,) float64 eye position, world."""
         return np.asarray(self.target, dtype=np.float64) + self.distance * spherical_direction(
             self.polar_deg, self.azimuth_deg)
 
     @property
-    def up(self):
+    def up(self) -> np.ndarray:
         """(3,) float64 unit up vector: perpendicular to the view; +Y at polar 0 and azimuth 0."""
         return spherical_direction(self.polar_deg - 90.0, self.azimuth_deg)
 
-    def view(self):
+    def view(self) -> np.ndarray:
         return look_at(self.eye, self.target, self.up)
 
-    def projection(self, aspect):
+    def projection(self, aspect: float) -> np.ndarray:
         return perspective(self.fov_deg, aspect, self.distance * 0.02, self.distance * 10.0)
 
-    def view_projection(self, aspect):
+    def view_projection(self, aspect: float) -> np.ndarray:
         """(4, 4) float64 world -> clip."""
         return self.projection(aspect) @ self.view()
 
-    def project(self, points, size):
+    def project(self, points: np.ndarray, size: tuple[int, int]) -> np.ndarray:
         """World points -> pixel coordinates (x right, y down, row 0 = top), for tests and overlays.
 
         Parameters

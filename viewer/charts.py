@@ -13,17 +13,24 @@ vertex split only for its normal does not split a chart). Charts that overlap in
 distances are those of the union.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from pipeline.geometry.components import face_groups
 from pipeline.geometry.raster import rasterize
+
+if TYPE_CHECKING:
+    from viewer.scene import Scene
 
 #: side of the chart map, texels, at most (the depth map's size when smaller)
 CHART_MAP_SIZE = 1024
 UV_WELD_STEPS = 1 << 20  # uv quantisation of the chart weld: 2^-20 UV units
 
 
-def chart_ids(uvs, faces):
+def chart_ids(uvs: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Chart label of every face: faces connected through shared UV positions.
 
     Parameters
@@ -45,7 +52,7 @@ def chart_ids(uvs, faces):
     return rank[dense.reshape(-1)].astype(np.int64)
 
 
-def chart_id_map(uvs, faces, size):
+def chart_id_map(uvs: np.ndarray, faces: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """Rasterise chart labels at texel centres.
 
     Parameters
@@ -69,7 +76,7 @@ def chart_id_map(uvs, faces, size):
     return out.reshape(h, w)
 
 
-def border_distance(ids):
+def border_distance(ids: np.ndarray) -> np.ndarray:
     """Distance from each texel centre to the nearest texel centre of another label, texels.
 
     Parameters
@@ -98,7 +105,7 @@ def border_distance(ids):
     return np.where(ids >= 0, distance, 0.0).astype(np.float32)
 
 
-def chart_radius_map(uvs, faces, size):
+def chart_radius_map(uvs: np.ndarray, faces: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """The shader's ``u_chart_map``: per texel, the radius in UV units of the disc that stays in
     the texel's chart.
 
@@ -119,7 +126,7 @@ def chart_radius_map(uvs, faces, size):
     return (border_distance(ids) / float(max(size))).astype(np.float32)
 
 
-def chart_map_size(depth_shape, limit=CHART_MAP_SIZE):
+def chart_map_size(depth_shape: tuple[int, ...], limit: int = CHART_MAP_SIZE) -> tuple[int, int]:
     """(height, width) of the chart map for a depth map of ``depth_shape``: the same aspect, at
     most ``limit`` on the longer side."""
     h, w = int(depth_shape[0]), int(depth_shape[1])
@@ -127,7 +134,7 @@ def chart_map_size(depth_shape, limit=CHART_MAP_SIZE):
     return max(int(round(h * scale)), 1), max(int(round(w * scale)), 1)
 
 
-def scene_chart_map(scene):
+def scene_chart_map(scene: Scene) -> np.ndarray:
     """:func:`chart_radius_map` of a scene's mesh at :func:`chart_map_size` of its depth map."""
     mesh = scene.mesh
     return chart_radius_map(mesh.uvs, mesh.faces, chart_map_size(scene.maps.depth.shape))

@@ -27,9 +27,13 @@ it really does) and, for rows with shadows, real shadows: the displaced surface 
 percentage-closer soft shadows for the same light disc (shaders/shadow_map.glsl).
 """
 
+from __future__ import annotations
+
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import asdict
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -42,11 +46,17 @@ from viewer.scene import Scene, load_scene
 from viewer.settings import RenderSettings
 from viewer.techniques import HIGH, REFERENCE, TECHNIQUE_NAMES, variant
 
+if TYPE_CHECKING:
+    import moderngl
+
+    from viewer.geometry import SurfaceMesh
+    from viewer.offscreen import RenderResult
+
 DEFAULT_ANGLES = (0.0, 30.0, 60.0, 75.0)
 GRID_NAME, TABLE_NAME, PLOT_NAME = "compare.png", "compare.json", "error_vs_cost.png"
 
 
-def image_metrics(image, reference):
+def image_metrics(image: RenderResult, reference: RenderResult) -> dict[str, float]:
     """SSIM and MAE of one render against the reference, over the union of their coverage.
 
     Parameters
@@ -69,8 +79,11 @@ def image_metrics(image, reference):
             "pixels": int(mask.sum())}
 
 
-def compare_scene(ctx, scene, angles=DEFAULT_ANGLES, size=256, techniques=TECHNIQUE_NAMES, settings=None,
-                  azimuth=0.0, frames=3, displaced_grid=512, high=None, displaced_triangles=None):
+def compare_scene(ctx: moderngl.Context, scene: Scene, angles: Sequence[float] = DEFAULT_ANGLES, size: int = 256,
+                  techniques: Sequence[str] = TECHNIQUE_NAMES, settings: RenderSettings | None = None,
+                  azimuth: float = 0.0, frames: int = 3, displaced_grid: int = 512, high: SurfaceMesh | None = None,
+                  displaced_triangles: int | None = None
+                  ) -> tuple[list[dict[str, Any]], dict[tuple[str, float], RenderResult]]:
     """Render every technique at every angle and measure it against the reference (``high`` when
     a high-poly mesh is given, else ``displaced``).
 
@@ -151,9 +164,12 @@ def compare_scene(ctx, scene, angles=DEFAULT_ANGLES, size=256, techniques=TECHNI
     return rows, images
 
 
-def compare(source, out_dir, angles=DEFAULT_ANGLES, size=256, techniques=TECHNIQUE_NAMES, settings=None,
-            azimuth=0.0, frames=3, ctx=None, quiet=False, displaced_grid=512, high=None, displaced_triangles=None,
-            **scene_options):
+def compare(source: str | os.PathLike | Scene | None, out_dir: str | os.PathLike,
+            angles: Sequence[float] = DEFAULT_ANGLES, size: int = 256, techniques: Sequence[str] = TECHNIQUE_NAMES,
+            settings: RenderSettings | None = None, azimuth: float = 0.0, frames: int = 3,
+            ctx: moderngl.Context | None = None, quiet: bool = False, displaced_grid: int = 512,
+            high: SurfaceMesh | None = None, displaced_triangles: int | None = None,
+            **scene_options: Any) -> dict[str, Any]:
     """The ``parallax compare`` command as a library function (``parallax demo`` calls it).
 
     Parameters
@@ -239,7 +255,7 @@ def compare(source, out_dir, angles=DEFAULT_ANGLES, size=256, techniques=TECHNIQ
     return doc
 
 
-def flat_albedo_scene(scene):
+def flat_albedo_scene(scene: Scene) -> Scene:
     """The scene with the default grey albedo (what the high-poly reference is drawn with)."""
     import dataclasses
 
@@ -250,7 +266,7 @@ def flat_albedo_scene(scene):
     return dataclasses.replace(scene, maps=dataclasses.replace(scene.maps, albedo=albedo, sources=sources))
 
 
-def summarize(rows):
+def summarize(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, float]]:
     """Per technique: means over the angles of ssim, mae, samples_per_pixel, frame_ms."""
     out = {}
     for name in dict.fromkeys(r["technique"] for r in rows):
@@ -260,7 +276,8 @@ def summarize(rows):
     return out
 
 
-def print_table(rows, names, angles, renderer_name=None, reference=REFERENCE):
+def print_table(rows: Sequence[dict[str, Any]], names: Sequence[str], angles: Sequence[float],
+                renderer_name: str | None = None, reference: str = REFERENCE) -> None:
     """The comparison as a rich table on stdout: SSIM / MAE per angle, mean cost."""
     from rich.console import Console
     from rich.table import Table
@@ -294,7 +311,8 @@ def _font(size):
         return ImageFont.load_default()
 
 
-def write_grid(path, images, rows, names, angles, title="", reference=REFERENCE):
+def write_grid(path: str, images: dict[tuple[str, float], RenderResult], rows: Sequence[dict[str, Any]],
+               names: Sequence[str], angles: Sequence[float], title: str = "", reference: str = REFERENCE) -> str:
     """A labelled grid: one row per technique, one column per angle, metrics under each cell.
 
     Parameters
@@ -335,7 +353,7 @@ def write_grid(path, images, rows, names, angles, title="", reference=REFERENCE)
     return path
 
 
-def plot_error_vs_cost(path, rows, title=""):
+def plot_error_vs_cost(path: str, rows: Sequence[dict[str, Any]], title: str = "") -> str:
     """Mean absolute error against depth samples per pixel: one panel per view angle, one point
     per technique or variant (the reference left out); a variant has its technique's colour and
     a marker per toggle set, joined to its plain row when that is in the plot too."""

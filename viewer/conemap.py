@@ -21,19 +21,25 @@ Sources, in order:
    cache off; a cache that cannot be written is skipped silently (it is only a cache).
 """
 
+from __future__ import annotations
+
 import hashlib
 import os
 import warnings
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pipeline.errors import UserError
 from viewer.maps import ViewerWarning
 
+if TYPE_CHECKING:
+    from viewer.maps import MaterialMaps
+
 _MEMORY = {}
 
 
-def cache_dir():
+def cache_dir() -> str | None:
     """Folder of the on-disk cone cache, or None when it is off."""
     if os.environ.get("PARALLAX_CONE_CACHE", "1") == "0":
         return None
@@ -42,7 +48,7 @@ def cache_dir():
     return os.path.join(root, "cone")
 
 
-def depth_key(depth, tile):
+def depth_key(depth: np.ndarray, tile: bool) -> str:
     """sha256 hex digest naming a depth map's cone map: float32 bytes, shape and the tile flag."""
     depth = np.ascontiguousarray(depth, dtype=np.float32)
     digest = hashlib.sha256()
@@ -51,7 +57,7 @@ def depth_key(depth, tile):
     return digest.hexdigest()
 
 
-def baked_cone_values(depth, tile=True):
+def baked_cone_values(depth: np.ndarray, tile: bool = True) -> np.ndarray:
     """Stored cone values ``e = sqrt(ratio)`` of a depth map, baked once and cached.
 
     Parameters
@@ -95,7 +101,7 @@ def baked_cone_values(depth, tile=True):
     return values
 
 
-def cone_values(maps, tile=True):
+def cone_values(maps: MaterialMaps, tile: bool = True) -> np.ndarray:
     """The G channel of the cone texture for a scene's maps: the asset's cone map, else baked.
 
     Parameters
@@ -119,7 +125,7 @@ def cone_values(maps, tile=True):
     return baked_cone_values(maps.depth, tile)
 
 
-def cone_texture_pixels(maps, tile=True):
+def cone_texture_pixels(maps: MaterialMaps, tile: bool = True) -> np.ndarray:
     """(h, w, 2) float32: R = depth, G = e min-filtered over 3 x 3 texels; row 0 = top (the renderer
     flips rows on upload)."""
     from scipy.ndimage import minimum_filter

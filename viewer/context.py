@@ -4,6 +4,10 @@ Every renderer in ``viewer`` takes a ``moderngl.Context`` made here, so the inst
 machine without a usable OpenGL lives in one message.
 """
 
+from __future__ import annotations
+
+from typing import Any
+
 import moderngl
 
 from pipeline.errors import UserError
@@ -13,7 +17,7 @@ INSTALL_HINT = ("install an OpenGL 3.3 driver with EGL: on Debian/Ubuntu "
                 "`apt-get install libegl1 libgl1-mesa-dri libegl-mesa0` (Mesa llvmpipe works without a GPU)")
 
 
-def standalone_context(require=GL_REQUIRE):
+def standalone_context(require: int = GL_REQUIRE) -> moderngl.Context:
     """A headless OpenGL context: EGL first (no display needed), then the platform default.
 
     Parameters
@@ -42,7 +46,8 @@ def standalone_context(require=GL_REQUIRE):
                     f"({'; '.join(failures)}); {INSTALL_HINT}")
 
 
-def window_config_instance(config_cls, window="pyglet", size=None, backend=None):
+def window_config_instance(config_cls: type, window: str = "pyglet", size: tuple[int, int] | None = None,
+                           backend: str | None = None) -> Any:
     """Open a moderngl-window ``WindowConfig`` (its window and context) without entering the loop.
 
     Parameters
@@ -82,6 +87,6 @@ def window_config_instance(config_cls, window="pyglet", size=None, backend=None)
                         "`parallax compare`") from exc
 
 
-def gl_error(ctx):
+def gl_error(ctx: moderngl.Context) -> str:
     """The pending GL error of ``ctx`` as a string ('GL_NO_ERROR' when none); reading clears it."""
     return ctx.error

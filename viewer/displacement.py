@@ -14,15 +14,22 @@ Conventions: depth maps row 0 = top (v = 1), texel (r, c) centred at u = (c + 0.
 v = 1 - (r + 0.5) / h (docs/CONVENTIONS.md).
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from viewer.geometry import SurfaceMesh, barycentric_pattern
+
+if TYPE_CHECKING:
+    from viewer.scene import Scene
 
 #: decimals of the object-unit positions (relative to the mesh size) that count as one point
 WELD_DECIMALS = 6
 
 
-def weld_corners(positions):
+def weld_corners(positions: np.ndarray) -> np.ndarray:
     """Group ids of vertices at the same position.
 
     Parameters
@@ -43,7 +50,7 @@ def weld_corners(positions):
     return np.unique(keys, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
 
 
-def subdivided_weld_keys(corner_group, faces, level):
+def subdivided_weld_keys(corner_group: np.ndarray, faces: np.ndarray, level: int) -> np.ndarray:
     """Weld ids of the vertices of :func:`viewer.geometry.subdivide_mesh` (same vertex order).
 
     A pattern point is a corner of its face (weld id: the corner's group), a point on one of its
@@ -101,7 +108,7 @@ def subdivided_weld_keys(corner_group, faces, level):
     return np.unique(keys.reshape(-1), return_inverse=True)[1].reshape(-1).astype(np.int64)
 
 
-def sample_bilinear(image, uvs, repeat=False):
+def sample_bilinear(image: np.ndarray, uvs: np.ndarray, repeat: bool = False) -> np.ndarray:
     """Bilinear samples of a map at uvs, as GL's LINEAR filter at level 0.
 
     Parameters
@@ -135,7 +142,7 @@ def sample_bilinear(image, uvs, repeat=False):
     return top * (1.0 - fy) + bottom * fy
 
 
-def group_mean(values, group):
+def group_mean(values: np.ndarray, group: np.ndarray) -> np.ndarray:
     """Mean of ``values`` ((n,) or (n, k)) over each group id, broadcast back to (n[, k])."""
     values = np.asarray(values, dtype=np.float64)
     count = np.bincount(group).astype(np.float64)
@@ -146,7 +153,8 @@ def group_mean(values, group):
     return (sums / count[:, None])[group]
 
 
-def displacement_attributes(mesh, depth, weld, repeat=False):
+def displacement_attributes(mesh: SurfaceMesh, depth: np.ndarray, weld: np.ndarray | None,
+                            repeat: bool = False) -> np.ndarray:
     """Per-vertex depth and displacement direction of the displaced reference, welded.
 
     Parameters
@@ -177,7 +185,7 @@ def displacement_attributes(mesh, depth, weld, repeat=False):
     return np.c_[d, n].astype(np.float32)
 
 
-def boundary_edges(faces, vertex_group=None):
+def boundary_edges(faces: np.ndarray, vertex_group: np.ndarray | None = None) -> np.ndarray:
     """Edges used by exactly one face: the open boundary (and every crack) of a mesh.
 
     Parameters
@@ -200,7 +208,8 @@ def boundary_edges(faces, vertex_group=None):
     return unique[count == 1]
 
 
-def displaced_positions(mesh, attributes, displace_scale, reference_depth=0.0):
+def displaced_positions(mesh: SurfaceMesh, attributes: np.ndarray, displace_scale: float,
+                        reference_depth: float = 0.0) -> np.ndarray:
     """Where the vertex shader puts each vertex (for tests and checks): (n, 3) float64.
 
     ``position - direction * (depth - reference_depth) * displace_scale`` (shaders/surface.vert).
@@ -209,12 +218,13 @@ def displaced_positions(mesh, attributes, displace_scale, reference_depth=0.0):
     return mesh.positions.astype(np.float64) - a[:, 1:4] * ((a[:, 0] - reference_depth) * displace_scale)[:, None]
 
 
-def displaced_vertex_data(mesh: SurfaceMesh, attributes):
+def displaced_vertex_data(mesh: SurfaceMesh, attributes: np.ndarray) -> np.ndarray:
     """(n, 16) float32 buffer: ``VERTEX_FORMAT`` columns, then depth and direction."""
     return np.ascontiguousarray(np.hstack([mesh.interleaved(), attributes]), dtype=np.float32)
 
 
-def displaced_reference(scene, grid, budget=None, weld_seams=True):
+def displaced_reference(scene: Scene, grid: int, budget: int | None = None,
+                        weld_seams: bool = True) -> tuple[SurfaceMesh, np.ndarray, np.ndarray | None]:
     """The displaced reference of a scene: dense mesh, welded vertex attributes and weld ids.
 
     Parameters

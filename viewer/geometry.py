@@ -4,6 +4,9 @@ Every mesh carries the full tangent frame (docs/CONVENTIONS.md): unit N, unit T 
 w = +-1 with B = w * cross(N, T) along +v, OpenGL UVs (v up).
 """
 
+from __future__ import annotations
+
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,18 +42,18 @@ class SurfaceMesh:
     tangents: np.ndarray
     faces: np.ndarray
 
-    def interleaved(self):
+    def interleaved(self) -> np.ndarray:
         """(n, 12) float32 vertex buffer in ``VERTEX_FORMAT`` order."""
         return np.ascontiguousarray(np.hstack([self.positions, self.normals, self.uvs, self.tangents]),
                                     dtype=np.float32)
 
     @property
-    def bounds(self):
+    def bounds(self) -> tuple[np.ndarray, float]:
         """(centre (3,), radius) of the bounding box, object units."""
         lo, hi = self.positions.min(axis=0), self.positions.max(axis=0)
         return (lo + hi) / 2.0, float(np.linalg.norm(hi - lo) / 2.0)
 
-    def uv_per_object_unit(self):
+    def uv_per_object_unit(self) -> float:
         """sqrt(UV area / 3-D area): the manifest's ``parallax.uv_per_object_unit``."""
         p = self.positions[self.faces].astype(np.float64)
         t = self.uvs[self.faces].astype(np.float64)
@@ -60,7 +63,7 @@ class SurfaceMesh:
         return float(np.sqrt(area2 / area3)) if area3 > 0 else 1.0
 
 
-def plane_mesh():
+def plane_mesh() -> SurfaceMesh:
     """The lecture's plane: two triangles, 6 vertices, x, y in [-0.5, 0.5], z = 0, facing +Z.
 
     u = x + 0.5, v = y + 0.5, so one object unit is one UV unit; T = +X, B = +Y, w = +1.
@@ -70,7 +73,7 @@ def plane_mesh():
     return _flat_patch(corners, np.arange(6, dtype=np.uint32).reshape(2, 3))
 
 
-def grid_mesh(cells):
+def grid_mesh(cells: int) -> SurfaceMesh:
     """The same plane as :func:`plane_mesh`, tessellated into ``cells`` x ``cells`` quads.
 
     Parameters
@@ -101,7 +104,7 @@ def _flat_patch(xy, faces):
     return SurfaceMesh(positions, normals, uvs, tangents, faces)
 
 
-def barycentric_pattern(level):
+def barycentric_pattern(level: int) -> tuple[np.ndarray, np.ndarray]:
     """Barycentric points and local triangles of a triangle split into ``level``^2 triangles.
 
     Points (i, j) with i + j <= level (weights (level - i - j, i, j) / level) are numbered row by
@@ -120,7 +123,7 @@ def barycentric_pattern(level):
     return bary, np.concatenate([up, down]).astype(np.int64)
 
 
-def subdivide_mesh(mesh, level):
+def subdivide_mesh(mesh: SurfaceMesh, level: int) -> SurfaceMesh:
     """Split every triangle into ``level``^2 by a regular barycentric grid (for the displaced reference).
 
     Attributes are interpolated linearly; normals and tangent xyz renormalised; w taken from the
@@ -161,7 +164,7 @@ def subdivide_mesh(mesh, level):
                        np.c_[txyz, w].astype(np.float32), faces.astype(np.uint32))
 
 
-def with_uv_scale(mesh, scale):
+def with_uv_scale(mesh: SurfaceMesh, scale: float) -> SurfaceMesh:
     """The same mesh with its UVs multiplied by ``scale`` (a texture repeated ``scale`` times)."""
     import dataclasses
 
@@ -170,7 +173,8 @@ def with_uv_scale(mesh, scale):
     return dataclasses.replace(mesh, uvs=(mesh.uvs * np.float32(scale)).astype(np.float32))
 
 
-def sphere_mesh(centre, radius, rings=48, segments=96):
+def sphere_mesh(centre: Sequence[float] | np.ndarray, radius: float, rings: int = 48,
+                segments: int = 96) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A UV sphere: positions, outward unit normals and counter-clockwise faces.
 
     Parameters

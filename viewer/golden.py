@@ -68,9 +68,9 @@ def render_golden_views(folder: Union[str, os.PathLike], size: int,
         view name -> ``(size, size, 4)`` float32 RGBA in [0, 1], row 0 = top: display (sRGB)
         colour and alpha = 1 where the surface covers the pixel.
     """
+    from viewer.loaders.asset import asset_scene
     from viewer.offscreen import render_offscreen
     from viewer.renderer import Renderer
-    from viewer.loaders.asset import asset_scene
 
     ctx = ctx or golden_context()
     scene = asset_scene(folder)

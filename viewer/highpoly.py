@@ -12,12 +12,20 @@ the asset folder itself, listed in the manifest's ``files`` as ``reference`` (ch
 listed sha256).
 """
 
+from __future__ import annotations
+
+import os
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pipeline.errors import UserError
 from viewer.geometry import SurfaceMesh
+
+if TYPE_CHECKING:
+    from pipeline.bake.meshio import Mesh
+    from viewer.scene import Scene
 
 REFERENCE_FILE_KEY = "reference"  # files[...] of a stored (decimated) high-poly, e.g. reference.glb
 
@@ -41,7 +49,7 @@ class HighReference:
     description: str
 
 
-def orthogonal_tangents(normals):
+def orthogonal_tangents(normals: np.ndarray) -> np.ndarray:
     """Any unit tangent per unit normal, w = +1: the high-poly has no UVs, and the flat shading
     (normal map off) needs only an orthonormal frame.
 
@@ -62,7 +70,7 @@ def orthogonal_tangents(normals):
     return np.c_[t, np.ones(len(t))].astype(np.float32)
 
 
-def high_surface_mesh(mesh):
+def high_surface_mesh(mesh: Mesh) -> SurfaceMesh:
     """A :class:`pipeline.bake.meshio.Mesh` as a drawable :class:`SurfaceMesh` (smooth normals,
     welded by position, so a file's UV or normal splits leave no shading seams)."""
     from pipeline.geometry.normals import smooth_normals
@@ -75,7 +83,7 @@ def high_surface_mesh(mesh):
                        faces.astype(np.uint32))
 
 
-def load_high(path, manifest=None):
+def load_high(path: str | os.PathLike, manifest: dict | None = None) -> HighReference:
     """Load the high-poly the user names and check it is the one the asset was baked from.
 
     Parameters
@@ -105,7 +113,7 @@ def load_high(path, manifest=None):
                          f"high-poly {path} ({len(mesh.faces)} faces; {checked})")
 
 
-def stored_reference(manifest):
+def stored_reference(manifest: dict | None) -> HighReference | None:
     """The decimated high-poly stored in the asset folder (``files.reference``), or None.
 
     Raises
@@ -131,7 +139,7 @@ def stored_reference(manifest):
                          f"stored high-poly reference {path} ({len(mesh.faces)} faces)")
 
 
-def resolve_reference(scene, high=None):
+def resolve_reference(scene: Scene, high: str | os.PathLike | None = None) -> HighReference | None:
     """The compare reference for a scene: the ``--high`` file, else the asset's stored reference,
     else None (compare then measures against ``displaced``).
 

@@ -21,6 +21,8 @@ Rules (docs/CONVENTIONS.md and the viewer's documented fallbacks):
   a missing or unreadable *file* is a :class:`~pipeline.errors.UserError`.
 """
 
+from __future__ import annotations
+
 import os
 import warnings
 from dataclasses import dataclass, field
@@ -54,7 +56,7 @@ class MapSpec:
     channel: object = None
 
     @classmethod
-    def parse(cls, text):
+    def parse(cls, text: str | MapSpec) -> MapSpec:
         """``'pack.png:a'`` -> MapSpec('pack.png', 'a'); ``'C:/x.png'`` stays a path."""
         if isinstance(text, MapSpec):
             return text
@@ -96,12 +98,12 @@ class MaterialMaps:
     cone: object = None
 
     @property
-    def green_sign(self):
+    def green_sign(self) -> float:
         """+1 for 'gl', -1 for 'dx': the shader's ``u_green_sign``."""
         return 1.0 if self.normal_y == "gl" else -1.0
 
 
-def srgb_to_linear(c):
+def srgb_to_linear(c: float | np.ndarray) -> np.ndarray:
     """IEC 61966-2-1 decode, encoded [0, 1] -> linear, same shape, float32."""
     c = np.clip(np.asarray(c, dtype=np.float32), 0.0, 1.0)
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
@@ -119,7 +121,7 @@ def _read(spec, what):
     return spec, pixels
 
 
-def read_grey(spec, what="depth"):
+def read_grey(spec: str | MapSpec, what: str = "depth") -> tuple[np.ndarray, bool]:
     """One grey channel of a file: the selected channel, the only one, or the RGB luminance.
 
     Returns
@@ -134,7 +136,7 @@ def read_grey(spec, what="depth"):
     return np.ascontiguousarray(grey, dtype=np.float32), image_info(spec.path).is_float
 
 
-def read_normal(spec):
+def read_normal(spec: str | MapSpec) -> np.ndarray:
     """An RGB tangent-space normal map, encoded [0, 1]; checks it looks like one.
 
     Returns
@@ -148,7 +150,7 @@ def read_normal(spec):
     return normal_from_pixels(pixels, spec.path, stacklevel=3)
 
 
-def normal_from_pixels(pixels, where, stacklevel=2):
+def normal_from_pixels(pixels: np.ndarray, where: str, stacklevel: int = 2) -> np.ndarray:
     """The checks of :func:`read_normal` on decoded pixels (an embedded texture's).
 
     Parameters
@@ -172,7 +174,7 @@ def normal_from_pixels(pixels, where, stacklevel=2):
     return rgb
 
 
-def read_albedo(spec):
+def read_albedo(spec: str | MapSpec) -> np.ndarray:
     """An sRGB colour image decoded to linear RGB.
 
     Returns
@@ -183,7 +185,7 @@ def read_albedo(spec):
     return albedo_from_pixels(pixels, grey=bool(spec.channel))
 
 
-def albedo_from_pixels(pixels, grey=False):
+def albedo_from_pixels(pixels: np.ndarray, grey: bool = False) -> np.ndarray:
     """Decoded sRGB pixels ``(h, w, c)`` -> linear RGB ``(h, w, 3)`` float32; grey (one or two
     channels, or ``grey``) replicated from the first channel, alpha dropped."""
     if grey or pixels.shape[2] < 3:
@@ -191,7 +193,7 @@ def albedo_from_pixels(pixels, grey=False):
     return srgb_to_linear(pixels[:, :, :3])
 
 
-def height_to_depth(height, is_float=False):
+def height_to_depth(height: np.ndarray, is_float: bool = False) -> np.ndarray:
     """White-is-high height -> white-is-deep depth.
 
     Parameters
@@ -212,7 +214,7 @@ def height_to_depth(height, is_float=False):
     return (1.0 - np.clip(h, 0.0, 1.0)).astype(np.float32)
 
 
-def resample(pixels, shape):
+def resample(pixels: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """Bilinear resize of ``(h, w[, c])`` to ``shape = (H, W)``, anti-aliased when shrinking."""
     from skimage.transform import resize
 
@@ -244,7 +246,9 @@ def _match_sizes(albedo, normal, depth, sources):
     return depth
 
 
-def load_texture_set(albedo=None, normal=None, depth=None, height=None, normal_y="gl"):
+def load_texture_set(albedo: str | MapSpec | None = None, normal: str | MapSpec | None = None,
+                     depth: str | MapSpec | None = None, height: str | MapSpec | None = None,
+                     normal_y: str = "gl") -> MaterialMaps:
     """Load a texture set from files (see the module docstring for the rules).
 
     Parameters

@@ -5,16 +5,17 @@ units), because on the unit plane the surface is z = -depth * s and its normal m
 n ~ (s * d(depth)/du, s * d(depth)/dv, 1) (tangent space, 'gl' green).
 """
 
+from __future__ import annotations
+
 import os
 
 import numpy as np
 
 from pipeline.asset.images import write_png
-
 from viewer.maps import MaterialMaps, srgb_to_linear
 
 
-def texel_uv(width, height):
+def texel_uv(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     """Texel-centre UVs of a W x H map, rows top first (docs/CONVENTIONS.md).
 
     Returns
@@ -26,7 +27,8 @@ def texel_uv(width, height):
     return np.meshgrid(u, v)
 
 
-def normals_from_depth_gradient(ddepth_du, ddepth_dv, height_scale, normal_y="gl"):
+def normals_from_depth_gradient(ddepth_du: np.ndarray, ddepth_dv: np.ndarray, height_scale: float,
+                                normal_y: str = "gl") -> np.ndarray:
     """Encoded tangent-space normal map of z = -depth * s from the depth gradient (per UV unit).
 
     Returns
@@ -41,7 +43,7 @@ def normals_from_depth_gradient(ddepth_du, ddepth_dv, height_scale, normal_y="gl
     return (n * 0.5 + 0.5).astype(np.float32)
 
 
-def checker_albedo(u, v, cells):
+def checker_albedo(u: np.ndarray, v: np.ndarray, cells: int) -> np.ndarray:
     """Linear RGB: a two-tone checkerboard tinted by a red-to-blue ramp along u and green along v."""
     check = ((np.floor(u * cells) + np.floor(v * cells)) % 2)[..., None]
     ramp = np.stack([0.3 + 0.6 * u, 0.25 + 0.5 * v, 0.9 - 0.6 * u], axis=-1)
@@ -49,7 +51,8 @@ def checker_albedo(u, v, cells):
     return srgb_to_linear(srgb)
 
 
-def bumps_texture_set(size=128, cells=4, height_scale=0.05, normal_y="gl"):
+def bumps_texture_set(size: int = 128, cells: int = 4, height_scale: float = 0.05,
+                      normal_y: str = "gl") -> MaterialMaps:
     """Round bumps: height = sin^2(pi k u) sin^2(pi k v) (k = ``cells``), depth = 1 - height.
 
     Parameters
@@ -76,7 +79,7 @@ def bumps_texture_set(size=128, cells=4, height_scale=0.05, normal_y="gl"):
                         {"albedo": "procedural", "normal": "procedural", "depth": "procedural"})
 
 
-def write_texture_set(folder, maps, stem="bumps"):
+def write_texture_set(folder: str | os.PathLike, maps: MaterialMaps, stem: str = "bumps") -> dict[str, str]:
     """Write a set as files: ``<stem>_albedo.png`` (8-bit sRGB), ``_normal.png`` (16-bit RGB),
     ``_depth.png`` (16-bit grey), ``_height.png`` (16-bit grey, 1 - depth), ``_pack.png`` (16-bit RGBA:
     normal RGB + height A).
@@ -98,7 +101,8 @@ def write_texture_set(folder, maps, stem="bumps"):
     return paths
 
 
-def dome_height(u, v, cells=3, radius=0.35):
+def dome_height(u: np.ndarray, v: np.ndarray, cells: int = 3,
+                radius: float = 0.35) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Height of :func:`domes_texture_set` at ``u, v`` (any shape), and its gradient per UV unit.
 
     One dome per cell, centred, on a flat floor: height = cos^2(pi rho / 2) for rho < 1, else 0,
@@ -120,7 +124,8 @@ def dome_height(u, v, cells=3, radius=0.35):
     return height, slope * du / safe, slope * dv / safe
 
 
-def domes_texture_set(size=128, cells=3, radius=0.35, height_scale=0.08, normal_y="gl"):
+def domes_texture_set(size: int = 128, cells: int = 3, radius: float = 0.35, height_scale: float = 0.08,
+                      normal_y: str = "gl") -> MaterialMaps:
     """Isolated round domes on a flat floor (the floor is the deepest level, depth 1): what the soft
     self-shadow test needs, shadows cast on a floor that faces the light.
 

@@ -9,18 +9,26 @@ lines that already exist). Each file gets a GLSL source-string number through ``
 errors can be mapped back to file names (:func:`explain_compile_error`).
 """
 
+from __future__ import annotations
+
 import os
 import re
+from collections.abc import Iterable, Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING, Union
 
 from pipeline.errors import UserError
+
+if TYPE_CHECKING:
+    import moderngl
 
 _INCLUDE = re.compile(r'^\s*#\s*include\s+"([^"]+)"\s*$')
 _VERSION = re.compile(r"^\s*#\s*version\b")
 _DEFINE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+Defines = Union[Mapping[str, object], Iterable[str]]  # {'USE_POM': None, 'N': 128} or ['USE_POM']
 
 
-def shader_dir():
+def shader_dir() -> Path:
     """Folder holding the GLSL files: ``$PARALLAX_SHADER_DIR`` or ``<repo>/shaders``."""
     override = os.environ.get("PARALLAX_SHADER_DIR")
     return Path(override) if override else Path(__file__).resolve().parents[1] / "shaders"
@@ -37,7 +45,7 @@ def _define_lines(defines):
     return lines
 
 
-def preprocess(name, defines=(), root=None):
+def preprocess(name: str, defines: Defines = (), root: str | os.PathLike | None = None) -> tuple[str, list[str]]:
     """Resolve includes and inject defines.
 
     Parameters
@@ -104,7 +112,7 @@ def preprocess(name, defines=(), root=None):
 _ERROR_LOCATION = re.compile(r"\b(\d+):(\d+)\((\d+)\)")
 
 
-def explain_compile_error(message, files):
+def explain_compile_error(message: str, files: list[str]) -> str:
     """Replace Mesa-style ``S:L(C)`` locations in a compiler log by ``file:L(C)``."""
     def repl(match):
         number = int(match.group(1))
@@ -113,7 +121,7 @@ def explain_compile_error(message, files):
     return _ERROR_LOCATION.sub(repl, message)
 
 
-def build_program(ctx, vertex, fragment, defines=()):
+def build_program(ctx: moderngl.Context, vertex: str, fragment: str, defines: Defines = ()) -> moderngl.Program:
     """Compile and link a program from two shader files with the same defines.
 
     Parameters

@@ -10,6 +10,8 @@ mip level), ``depth-offset`` (pixel depth offset; alias ``pdo``); each sets the
 :class:`~viewer.settings.RenderSettings` field of the same name (with ``_``).
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 
 from pipeline.errors import UserError
@@ -48,12 +50,12 @@ class Technique:
     description: str = ""
 
     @property
-    def parallax(self):
+    def parallax(self) -> bool:
         """True for the techniques that shift uv in the fragment shader."""
         return any(d in self.defines for d in ("USE_PARALLAX_OFFSET", "USE_STEEP", "USE_POM", "USE_RELIEF", "USE_CONE"))
 
     @property
-    def cone(self):
+    def cone(self) -> bool:
         """True for the technique that reads the cone map."""
         return "USE_CONE" in self.defines
 
@@ -89,7 +91,7 @@ REFERENCE = "displaced"
 _BY_NAME = {t.name: t for t in (*TECHNIQUES, HIGH)}
 
 
-def technique(name):
+def technique(name: str | Technique) -> Technique:
     """Look a technique up by name (a :class:`Technique` passes through).
 
     Raises
@@ -105,7 +107,7 @@ def technique(name):
         raise UserError(f"unknown technique {name!r}: use one of {', '.join(TECHNIQUE_NAMES)}") from None
 
 
-def technique_names(spec):
+def technique_names(spec: str | None) -> tuple[str, ...]:
     """Parse a comma-separated list of techniques or variants ('all' = every technique, also inside
     a list: ``all,pom+shadows``) into a tuple of names, duplicates dropped."""
     if spec in (None, "", "all"):
@@ -123,7 +125,7 @@ def technique_names(spec):
 TOGGLES = {"shadows": "shadows", "lod-fade": "lod_fade", "depth-offset": "depth_offset", "pdo": "depth_offset"}
 
 
-def variant(spec):
+def variant(spec: str | Technique) -> tuple[Technique, dict[str, bool]]:
     """``'pom+shadows'`` -> (the pom :class:`Technique`, ``{'shadows': True}``).
 
     Returns

@@ -4,13 +4,17 @@ The stored value is ``e = sqrt(ratio)`` on the 16-bit grid, rounded down
 (:func:`pipeline.geometry.cone.encode_cone`), row 0 = v = 1; a shader decodes ``ratio = e * e``.
 """
 
+from __future__ import annotations
+
+import os
+
 import numpy as np
 
 from pipeline.asset.images import read_image, write_png
 from pipeline.geometry.cone import decode_cone, encode_cone
 
 
-def write_cone_png(path, cone):
+def write_cone_png(path: str | os.PathLike, cone: np.ndarray) -> str:
     """Write cone ratios as ``cone.png``.
 
     Parameters
@@ -28,7 +32,7 @@ def write_cone_png(path, cone):
     return write_png(path, encode_cone(cone), bits=16)
 
 
-def read_cone_png(path):
+def read_cone_png(path: str | os.PathLike) -> np.ndarray:
     """Read a ``cone.png`` back to ratios.
 
     Returns

@@ -7,7 +7,6 @@ gets the permissions an ordinary ``open``/``mkdir`` would give (0666 / 0777 less
 
 import hashlib
 import os
-import shutil
 import tempfile
 import threading
 from collections.abc import Iterator
@@ -77,29 +76,6 @@ def atomic_write(path: str | os.PathLike, data: bytes) -> str:
     with atomic_open(path, "wb") as f:
         f.write(data)
     return path
-
-
-def make_temp_dir(parent: str, prefix: str) -> str:
-    """A new empty folder in ``parent`` with ordinary permissions (0777 less the umask)."""
-    tmp = tempfile.mkdtemp(prefix=prefix, dir=parent)
-    os.chmod(tmp, 0o777 & ~current_umask())
-    return tmp
-
-
-def replace_dir(new: str, out: str) -> None:
-    """Move the folder ``new`` to ``out``, replacing a folder already there.
-
-    The old folder is first renamed aside (into a temporary folder beside ``out``), so ``out`` is
-    only missing between two renames, and then deleted.
-    """
-    parent = os.path.dirname(os.path.abspath(out))
-    if os.path.isdir(out):
-        old = tempfile.mkdtemp(prefix=f".{os.path.basename(out)}.old-", dir=parent)
-        os.rename(out, os.path.join(old, "x"))
-        os.rename(new, out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.rename(new, out)
 
 
 def file_sha256(path: str | os.PathLike) -> str:

@@ -10,10 +10,15 @@ So a tampered ``asset.json`` cannot make a reader (or the glTF-Validator) read, 
 the user did not give.
 """
 
+from __future__ import annotations
+
 import json
 import os
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Optional, Union
+from typing import Optional, Union, cast
+
+import numpy as np
 
 from pipeline.asset.manifest import manifest_path
 from pipeline.conventions import MAP_FILES, NORMAL_Y, SCHEMA, SCHEMA_VERSION
@@ -47,7 +52,8 @@ class ManifestError(UserError):
         ``"<schema> v<version>"`` as the manifest states them, once it parsed as an object.
     """
 
-    def __init__(self, message: str, path: Union[str, os.PathLike], kind: str, found: Optional[str] = None):
+    def __init__(self, message: str, path: Union[str, os.PathLike], kind: str,
+                 found: Optional[str] = None) -> None:
         super().__init__(message, path)
         self.kind = kind
         self.found = found
@@ -218,11 +224,11 @@ class AssetFolder:
         lacks keys.
     """
 
-    def __init__(self, source: Union[str, os.PathLike], complete: bool = False):
+    def __init__(self, source: Union[str, os.PathLike], complete: bool = False) -> None:
         self.manifest_path = Path(os.path.abspath(manifest_path(source)))
         self.folder = self.manifest_path.parent
         self.manifest = read_manifest(self.manifest_path)
-        self._maps = {}
+        self._maps: dict[str, np.ndarray] = {}
         if complete:
             problems = manifest_problems(self.manifest)
             if problems:
@@ -269,7 +275,7 @@ class AssetFolder:
         if isinstance(entry, dict) and isinstance(entry.get("path"), str):
             return entry["path"]
         if key == "mesh":
-            return self.manifest.get("mesh")
+            return cast(str, self.manifest.get("mesh"))  # read_manifest checked it is a string
         return MAP_FILES[key]
 
     def file_path(self, key: str) -> Path:
@@ -290,8 +296,7 @@ class AssetFolder:
             raise UserError(f"manifest lists no {key!r} file", self.manifest_path)
         return confined_path(self.folder, self.file_name(key), self.file_key(key), self.manifest_path)
 
-
-    def read_map(self, key: str):
+    def read_map(self, key: str) -> np.ndarray:
         """Decoded map ``key``, checked against the manifest's resolution; cached.
 
         Returns
@@ -318,3 +323,37 @@ class AssetFolder:
                                 f"{w}x{h}x{channels}", path)
             self._maps[key] = pixels
         return self._maps[key]
+
+    def read_map_rows(self, key: str, band_rows: int) -> Iterator[tuple[int, np.ndarray]]:
+        """Map ``key`` decoded in bands of rows, checked against the manifest; nothing cached.
+
+        What :meth:`read_map` gives, one band at a time (memory: one band, whatever the map's size).
+
+        Parameters
+        ----------
+        key : str
+        band_rows : int
+            Rows per band.
+
+        Returns
+        -------
+        iterator of (r0, pixels)
+            ``pixels`` : (r1 - r0, W, C) float32, rows ``r0 <= r < r1``, as :meth:`read_map`.
+
+        Raises
+        ------
+        UserError
+            As :meth:`read_map`: the path, size or channel count before the first band, a
+            decoding error at the band it happens in.
+        """
+        from pipeline.asset.images import read_image_rows
+
+        path = self.file_path(key)
+        bands = read_image_rows(path, band_rows)
+        w, h = self.resolution
+        channels = MAP_FORMATS[key][0]
+        if bands.shape != (h, w, channels):
+            bands.close()
+            hh, ww, cc = bands.shape
+            raise UserError(f"{ww}x{hh}x{cc}, expected {w}x{h}x{channels}", path)
+        return iter(bands)

@@ -16,7 +16,7 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
+from typing import NoReturn, Optional
 
 import numpy as np
 
@@ -28,7 +28,7 @@ CHUNK_JSON = 0x4E4F534A         # b"JSON"
 CHUNK_BIN = 0x004E4942          # b"BIN\0"
 HEADER_BYTES = 12
 
-COMPONENT_DTYPES = {
+COMPONENT_DTYPES: dict[int, np.dtype] = {
     5120: np.dtype("<i1"), 5121: np.dtype("<u1"), 5122: np.dtype("<i2"),
     5123: np.dtype("<u2"), 5125: np.dtype("<u4"), 5126: np.dtype("<f4"),
 }
@@ -119,7 +119,7 @@ def parse_container(data: bytes, path: Optional[Path] = None, strict: bool = Tru
         ``strict`` only, naming ``path``: truncated header or chunk, bad magic, version other
         than 2, JSON chunk missing, not first, not UTF-8 JSON or not an object.
     """
-    problems = []
+    problems: list[str] = []
     container = GlbContainer(None, None, problems, len(data))
 
     def problem(message, fatal):
@@ -187,7 +187,8 @@ def _item(doc, kind, index, referrer, fail):
     return items[index]
 
 
-def read_accessor(doc: dict, index: int, view_bytes: Callable, fail: Callable, referrer: str = "accessor"
+def read_accessor(doc: dict, index: int, view_bytes: Callable, fail: Callable[[str], NoReturn],
+                  referrer: str = "accessor"
                   ) -> np.ndarray:
     """The data of one accessor, sparse substitution applied.
 

@@ -113,7 +113,7 @@ def write_glb(path: str | os.PathLike, positions: np.ndarray, normals: np.ndarra
     indices = add_accessor(arrays["faces"].reshape(-1), "SCALAR", UNSIGNED_INT, ELEMENT_ARRAY_BUFFER)
 
     primitive = {"attributes": attributes, "indices": indices, "mode": TRIANGLES}
-    doc = {
+    doc: dict[str, Any] = {
         "asset": {"generator": GENERATOR, "version": "2.0"},
         "scene": 0,
         "scenes": [{"nodes": [0]}],

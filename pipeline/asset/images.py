@@ -5,10 +5,13 @@ Arrays are ``(H, W, C)`` with row 0 the TOP of the image (as stored on disk; see
 docs/CONVENTIONS.md). Integer files decode to float32 in [0, 1]; float files (EXR) keep their values.
 """
 
+from __future__ import annotations
+
 import hashlib
 import os
 import struct
 import zlib
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,7 +37,7 @@ class ImageInfo:
 DEFAULT_MAX_TEXELS = 16384 * 16384 * 4  # channel values in one image: a 16384² RGBA map
 
 
-def max_texels():
+def max_texels() -> int:
     """The most channel values (width x height x channels) an image may hold before it is read:
     ``PARALLAX_MAX_TEXELS`` from the environment, else :data:`DEFAULT_MAX_TEXELS`."""
     text = os.environ.get("PARALLAX_MAX_TEXELS", "").strip()
@@ -82,7 +85,7 @@ def _oiio():
     return oiio
 
 
-def image_info(path):
+def image_info(path: str | os.PathLike) -> ImageInfo:
     """Read a file's header only.
 
     Returns
@@ -109,7 +112,7 @@ def image_info(path):
         inp.close()
 
 
-def read_image(path, channel=None):
+def read_image(path: str | os.PathLike, channel: str | int | None = None) -> np.ndarray:
     """Read an image to float32.
 
     Parameters
@@ -150,11 +153,92 @@ def read_image(path, channel=None):
         raise UserError(f"cannot decode image ({err})", path)
     pixels = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
     if channel is not None:
-        idx = {"r": 0, "g": 1, "b": 2, "a": 3}.get(channel, channel)
+        idx = {"r": 0, "g": 1, "b": 2, "a": 3}.get(channel, channel) if isinstance(channel, str) else channel
         if not isinstance(idx, int) or idx >= pixels.shape[2]:
             raise UserError(f"has {pixels.shape[2]} channel(s); channel {channel!r} does not exist", path)
         pixels = pixels[:, :, idx:idx + 1]
     return pixels
+
+
+class ImageBands:
+    """An open image read in bands of rows, to float32 exactly as :func:`read_image` reads it.
+
+    Made by :func:`read_image_rows`. Iterate once for ``(r0, pixels)`` in row order, ``pixels`` :
+    (r1 - r0, W, C) float32 (row 0 = top, integer files scaled to [0, 1]); the file is closed at
+    the end, by :meth:`close`, or when the object is collected.
+
+    Attributes
+    ----------
+    shape : (int, int, int)
+        ``(height, width, channels)`` from the header.
+    """
+
+    def __init__(self, inp, path: str, band_rows: int) -> None:
+        spec = inp.spec()
+        self._inp, self._path, self._step = inp, path, max(1, int(band_rows))
+        self.shape = (int(spec.height), int(spec.width), int(spec.nchannels))
+
+    def close(self) -> None:
+        """Close the file (idempotent)."""
+        if self._inp is not None:
+            self._inp.close()
+            self._inp = None
+
+    def __iter__(self) -> Iterator[tuple[int, np.ndarray]]:
+        oiio = _oiio()
+        h, w, c = self.shape
+        try:
+            for r0 in range(0, h, self._step):
+                if self._inp is None:
+                    raise UserError("image was closed before it was read", self._path)
+                r1 = min(h, r0 + self._step)
+                pixels = self._inp.read_scanlines(0, 0, r0, r1, 0, 0, c, oiio.FLOAT)
+                err = _last_error(self._inp)
+                if pixels is None or (err and "truncat" in err.lower()) or \
+                        (isinstance(pixels, np.ndarray) and pixels.size == 0):
+                    raise UserError(f"cannot decode image ({err or 'no pixels'}): the file may be truncated",
+                                    self._path)
+                if err:
+                    raise UserError(f"cannot decode image ({err})", self._path)
+                yield r0, np.asarray(pixels, dtype=np.float32).reshape(r1 - r0, w, c)
+        finally:
+            self.close()
+
+
+def read_image_rows(path: str | os.PathLike, band_rows: int) -> ImageBands:
+    """Open an image for reading in bands of rows (memory: one band, whatever the image's size).
+
+    The header is read and the texel limit (:func:`max_texels`) enforced before this returns;
+    pixels are then decoded band by band, in order (OpenImageIO decodes PNG and EXR scanlines
+    sequentially), with the same values and the same errors as :func:`read_image`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    band_rows : int
+        Rows per band (>= 1).
+
+    Returns
+    -------
+    ImageBands
+        Raises :class:`~pipeline.errors.UserError` during iteration at the band that does not
+        decode (truncated or corrupt file).
+    """
+    oiio = _oiio()
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise UserError("file not found", path)
+    config = oiio.ImageSpec()
+    config.attribute("oiio:UnassociatedAlpha", 1)  # as read_image: alpha is data
+    inp = oiio.ImageInput.open(path, config)
+    if inp is None:
+        raise UserError(f"cannot read image ({_last_error(oiio) or 'unknown format'})", path)
+    try:
+        _check_size(inp.spec(), path)
+    except UserError:
+        inp.close()
+        raise
+    return ImageBands(inp, path, band_rows)
 
 
 def _write(path, pixels, typedesc, attrs=()):
@@ -184,7 +268,7 @@ def _write(path, pixels, typedesc, attrs=()):
     return path
 
 
-def quantize(pixels, bits):
+def quantize(pixels: np.ndarray, bits: int) -> np.ndarray:
     """Float [0, 1] -> unsigned integers, round to nearest. ``bits`` is 8 or 16."""
     top = (1 << bits) - 1
     q = np.array(pixels, dtype=np.float32)  # a copy, scaled in place
@@ -194,7 +278,7 @@ def quantize(pixels, bits):
     return q.astype(np.uint16 if bits == 16 else np.uint8)
 
 
-def write_png(path, pixels, bits=16):
+def write_png(path: str | os.PathLike, pixels: np.ndarray, bits: int = 16) -> str:
     """Write float [0, 1] pixels ``(H, W[, C])`` (row 0 = top) as an 8- or 16-bit PNG, atomically."""
     oiio = _oiio()
     q = quantize(pixels, bits)
@@ -204,7 +288,7 @@ def write_png(path, pixels, bits=16):
                   attrs=(("png:compressionLevel", 1), ("png:filter", 16)))
 
 
-def write_exr(path, pixels):
+def write_exr(path: str | os.PathLike, pixels: np.ndarray) -> str:
     """Write float32 pixels ``(H, W[, C])`` as a lossless (zip) float EXR, atomically."""
     oiio = _oiio()
     # a fixed DateTime: OpenEXR output stamps the current time otherwise (bakes must be byte-identical)
@@ -224,7 +308,7 @@ def _compressor():
     return isal_zlib.compressobj(1)
 
 
-def png_deflate():
+def png_deflate() -> str:
     """Name of the deflate library :func:`write_png_rows` uses: 'isal' or 'zlib'."""
     try:
         import isal  # noqa: F401
@@ -233,7 +317,8 @@ def png_deflate():
     return "isal"
 
 
-def write_png_rows(path, height, width, channels, bits, rows, chunk_rows=256):
+def write_png_rows(path: str | os.PathLike, height: int, width: int, channels: int, bits: int,
+                   rows: Callable[[int, int], np.ndarray], chunk_rows: int = 256) -> tuple[str, int]:
     """Write an 8- or 16-bit PNG from already-quantized rows, streaming, atomically.
 
     The encoder is ours (numpy + deflate), not OpenImageIO's: the UP row filter (each byte minus

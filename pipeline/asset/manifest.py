@@ -5,6 +5,8 @@ Schema: docs/ASSET_FORMAT.md. Readers (viewer, check, diff) go through
 dict-shaped front.
 """
 
+from __future__ import annotations
+
 import json
 import os
 import platform
@@ -15,13 +17,13 @@ from pipeline.errors import UserError
 MANIFEST_NAME = "asset.json"
 
 
-def tool_versions():
+def tool_versions() -> dict[str, str | None]:
     """Versions of this tool and the libraries that shape its output."""
     from importlib import metadata
 
     from pipeline import __version__
 
-    out = {"parallax": __version__, "python": platform.python_version()}
+    out: dict[str, str | None] = {"parallax": __version__, "python": platform.python_version()}
     for dist in ("numpy", "scipy", "trimesh", "embreex", "xatlas", "pymeshlab", "openimageio",
                  "scikit-image", "isal"):
         try:
@@ -31,24 +33,24 @@ def tool_versions():
     return out
 
 
-def dumps(manifest):
+def dumps(manifest: dict) -> str:
     """Deterministic JSON text (sorted keys, 2-space indent, trailing newline)."""
     return json.dumps(manifest, indent=2, sort_keys=True, allow_nan=False) + "\n"
 
 
-def write_manifest(folder, manifest):
+def write_manifest(folder: str | os.PathLike, manifest: dict) -> str:
     """Write ``asset.json`` into ``folder`` atomically; returns its path."""
     path = os.path.join(folder, MANIFEST_NAME)
     return atomic_write(path, dumps(manifest).encode("utf-8"))
 
 
-def manifest_path(source):
+def manifest_path(source: str | os.PathLike) -> str:
     """``asset.json`` inside a folder, or the file itself."""
     source = os.fspath(source)
     return os.path.join(source, MANIFEST_NAME) if os.path.isdir(source) else source
 
 
-def load_manifest(source: "str | os.PathLike") -> dict:
+def load_manifest(source: str | os.PathLike) -> dict:
     """Load a manifest and check its schema and version (through :class:`pipeline.asset.folder.AssetFolder`).
 
     Parameters

@@ -27,6 +27,8 @@ new one, never neither:
 Pure filesystem logic: nothing here knows how an asset is baked.
 """
 
+from __future__ import annotations
+
 import ctypes
 import errno
 import json
@@ -36,7 +38,7 @@ import shutil
 import signal
 import sys
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 
 from pipeline.asset.files import current_umask
@@ -269,7 +271,7 @@ def _owner_alive(stage: str) -> bool | None:
     return False
 
 
-def recover_stale(out: str, log=None) -> list[str]:
+def recover_stale(out: str, log: Callable[[str], None] | None = None) -> list[str]:
     """Restore or remove the staging folders beside ``out`` whose owners are gone.
 
     Call with the parent folder locked (:func:`staged_output` does). Returns what was done,
@@ -355,7 +357,8 @@ def _move_extras(src: str, dst: str, owned: set[str]) -> list[str]:
 class StagedOutput:
     """The staging folder of one bake: write the new asset into ``path``; ``commit`` swaps it in."""
 
-    def __init__(self, out: str, force: bool, inputs: Sequence[str | None], log):
+    def __init__(self, out: str, force: bool, inputs: Sequence[str | None],
+                 log: Callable[[str], None] | None) -> None:
         self.out = out
         self.parent, self.base = os.path.split(out)
         self.force, self.inputs, self.log = force, inputs, log
@@ -441,7 +444,7 @@ def _publish_modes(folder: str) -> None:
 
 @contextmanager
 def staged_output(out: str, *, force: bool = False, inputs: Sequence[str | None] = (),
-                  log=None) -> Iterator[StagedOutput]:
+                  log: Callable[[str], None] | None = None) -> Iterator[StagedOutput]:
     """Stage a new asset beside ``out`` and swap it in when the block succeeds.
 
     Write every file of the new asset into ``staged.path``. On an exception (or a signal) the

@@ -180,6 +180,7 @@ def decode_png(data: bytes, where: str, max_values: int | None = None) -> np.nda
         samples[r0::dr, c0::dc] = _samples(_unfilter(lines, bpp, where), w, stored, bits)
 
     if color == 3:
+        assert palette is not None  # a palette image without PLTE was refused above
         index = samples[:, :, 0]
         if int(index.max()) >= len(palette):
             raise UserError("cannot decode image (palette index beyond the PLTE chunk): the file is damaged", where)

@@ -12,7 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.bake import kernels
 from pipeline.bake.config import BakeConfig
+from pipeline.bake.kernels import raster_kernel
 from pipeline.bake.prepare import LowPoly, chart_stats
 from pipeline.bake.rays import RayScene, packet_lanes
 from pipeline.bake.sampling import SampleShader, TexelGrid, post_process
@@ -82,7 +84,7 @@ def sample_atlas(cfg: BakeConfig, low: LowPoly, cage: np.ndarray | None, rays: R
     def bake_tile(t0: int, timer: StageTimer) -> None:
         t1 = min(H, t0 + tile_rows)
         with timer("raster"):
-            idx, face, bary = rasterize(uv_tri, W * ss, H * ss, row_range=(t0 * ss, t1 * ss))
+            idx, face, bary = rasterize(uv_tri, W * ss, H * ss, row_range=(t0 * ss, t1 * ss), kernel=raster_kernel())
         if len(idx):
             with timer("shading"):
                 rows = idx // (W * ss)
@@ -100,6 +102,10 @@ def sample_atlas(cfg: BakeConfig, low: LowPoly, cage: np.ndarray | None, rays: R
             with timer("shading"):
                 grid.store(t0, t1, texel, face, (h[lane], hit[lane], tn[:, lane]), ss)
 
+    with stage("kernels"):
+        # numba's start-up (pipeline.bake.kernels) finishes before the tiles: three threads
+        # sharing the GIL during it trace slower than two waiting for it
+        kernels.wait()
     progress = Progress(cfg.quiet, len(tiles), f"baking {res}x{res}" + (f" ({ss}x{ss} samples)" if ss > 1 else ""))
     try:
         with stage.parallel() as timer, ThreadPoolExecutor(rays.scene.threads) as pool:
@@ -175,6 +181,8 @@ def finish_maps(cfg: BakeConfig, low: LowPoly, grid: TexelGrid, rays: Rays, stag
     with stage("shading"):
         depth_zero = float(maps.height_to_depth(np.zeros(1), h_min, h_max)[0])
         depth, derived = post_process(grid.height, grid.face, filled, low, h_min, h_max, depth_zero, cfg.normal_y)
+        grid.face = None  # 4 bytes a texel no map needs from here (1 GB at 16384²), before the export
+        del filled
         uvpu = maps.uv_per_object_unit(low.positions, low.uvs, low.faces)
 
     stats = {"texels": texels, "covered": n_cov, "coverage": n_cov / texels,

@@ -11,6 +11,7 @@ in the output (tests/test_bake_scale.py).
 
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -24,7 +25,6 @@ from pipeline.bake.meshio import load_mesh
 from pipeline.bake.prepare import high_normals, load_cage, prepare_low
 from pipeline.bake.rays import RayScene
 from pipeline.bake.timing import Stages
-from pipeline.geometry.normals import face_cross
 
 
 def bake(cfg: BakeConfig, log: Callable[[str], None] | None = None) -> dict:
@@ -49,24 +49,31 @@ def bake(cfg: BakeConfig, log: Callable[[str], None] | None = None) -> dict:
         log = (lambda s: None) if cfg.quiet else print
     stage = Stages()
     t_start = time.perf_counter()
-    load_in_background()  # numba's start-up beside the mesh reading, not in the first ray stage
-
     with stage("load"):
         high = load_mesh(cfg.high, role="high-poly")
     log(f"high-poly {high.path}: {len(high.positions)} vertices, {len(high.faces)} faces")
+    # Embree builds the BVH on its own thread (the call releases the GIL: 0.6 s for a million
+    # faces) while the low-poly and the high-poly's normals are prepared, and numba starts up on
+    # another (pipeline/bake/kernels.py) beside them, not in the first ray stage. Both start after
+    # the mesh is read: its many short numpy steps ran slower sharing the GIL with numba's imports.
+    builder = ThreadPoolExecutor(1, thread_name_prefix="parallax-bvh")
+    scene_job = builder.submit(RayScene, high.positions, high.faces)
+    builder.shutdown(wait=False)
+    load_in_background()
     low = prepare_low(cfg, high, stage, log)
     warnings = input_warnings(high.positions, low, low.info.get("source", "file"))
     cage = load_cage(cfg, low, stage)
     with stage("load"):
         normals = high_normals(high)
     with stage("rays"):
-        scene = RayScene(high.positions, high.faces)
+        scene = scene_job.result()
         # the probes also measure the high-poly's winding, for the facing test of every hit
-        measured = probe_distances(scene, high.positions, low, high_faces=high.faces)
+        measured = probe_distances(scene, high.positions, low, face_normals=high.face_cross)
         front = measured[0] if cfg.front is None else float(cfg.front)
         back = measured[1] if cfg.back is None else float(cfg.back)
         orientation = measured[2] if cfg.reject_strays else 1.0
-        face_n = face_cross(high.positions, high.faces).astype(np.float32) if cfg.reject_strays else None
+        # no facing test when asked, or when the high-poly's faces are wound both ways
+        face_n = high.face_cross.astype(np.float32) if cfg.reject_strays and orientation else None
         scene.rays_cast = 0
     rays = Rays(scene, high.faces, normals, front, back, face_n, orientation, high.positions)
 
@@ -74,6 +81,7 @@ def bake(cfg: BakeConfig, log: Callable[[str], None] | None = None) -> dict:
     baked = finish_maps(cfg, low, grid, rays, stage, cage)
     ss = cfg.supersample
     stats = dict(baked.stats, rays=int(scene.rays_cast), samples_per_texel=ss * ss, front=front, back=back,
+                 high_winding={1.0: "outward", -1.0: "inward", 0.0: "mixed"}[measured[2]],
                  xatlas_utilization=low.info.get("atlas_utilization"), unwrap_s=low.info.get("unwrap_s"))
     log(f"bake      coverage {stats['coverage']:.1%}, miss rate {stats['miss_rate']:.2%} "
         f"(rays {stats['ray_miss_rate']:.2%}, {stats['fallback_closest']} closest-point fallbacks), "

@@ -7,17 +7,20 @@ says what it measured and what to try.
 Codes
 -----
 ``flat_shaded_low``
-    The low-poly's file normals are its face normals at (nearly) every corner: a triangle soup
-    with every vertex split, which bakes faceted maps. Suggests ``--low-normals smooth`` (which
+    The low-poly's file normals are its face normals at (nearly) every corner of a curved
+    surface (a triangle soup with every vertex split, its smooth normals ``SMOOTH_DEGREES`` or
+    more away), which bakes faceted maps. Suggests ``--low-normals smooth`` (which
     welds vertices by position before smoothing).
 ``bounds_mismatch``
     The high-poly's and low-poly's bounding boxes barely overlap, or differ in size: the meshes
     are in different frames (offset and scale given).
 ``high_miss_rate``
     More than ``MISS_RATE`` of the covered texels' rays found no high-poly surface.
+``mixed_winding``
+    The high-poly's faces are wound both ways (flipped patches): the facing test of hits is off.
 ``stray_hits``
     Hits that were not this part's surface were dropped (faces turned away) or rejected (heights
-    off their neighbourhood); the counts.
+    off their neighbourhood) on more than ``STRAY_FRACTION`` of the covered texels; the counts.
 """
 
 import numpy as np
@@ -26,9 +29,11 @@ from pipeline.geometry.normals import face_cross
 
 FLAT_FRACTION = 0.9   # share of faces whose corner normals are their face normal: flat shading
 FLAT_DEGREES = 1.0    # a corner normal this close to the face normal counts as the face's
+SMOOTH_DEGREES = 2.0  # ... and the surface is curved: the smooth normals differ by this (median)
 OVERLAP_MIN = 0.5     # bounding boxes: intersection over union below this is a mismatch
 SCALE_RANGE = (0.8, 1.25)  # ... or a diagonal ratio outside this
 MISS_RATE = 0.05
+STRAY_FRACTION = 0.001  # stray hits are reported when they touch more than this share of the texels
 
 
 def flat_shading(positions: np.ndarray, normals: np.ndarray, faces: np.ndarray) -> dict:
@@ -44,9 +49,10 @@ def flat_shading(positions: np.ndarray, normals: np.ndarray, faces: np.ndarray) 
     dict
         ``flat_faces``: fraction of non-degenerate faces whose three corner normals lie within
         ``FLAT_DEGREES`` of the face normal; ``split_vertices``: fraction of vertices sharing
-        their position with another vertex.
+        their position with another vertex; ``smooth_deviation_deg``: median angle between the
+        normals and the welded smooth normals (0 on a plane).
     """
-    from pipeline.geometry.normals import weld_positions
+    from pipeline.geometry.normals import smooth_normals, weld_positions
 
     fn = face_cross(positions, faces)
     length = np.linalg.norm(fn, axis=1)
@@ -60,7 +66,15 @@ def flat_shading(positions: np.ndarray, normals: np.ndarray, faces: np.ndarray) 
     flat = (cos >= np.cos(np.radians(FLAT_DEGREES))).all(axis=1)
     group = weld_positions(positions)
     counts = np.bincount(group)
-    return {"flat_faces": float(flat.mean()), "split_vertices": float((counts[group] > 1).mean())}
+    # a flat-shaded curved surface: its welded smooth normals differ from the file's (a plane's
+    # face normals are its smooth normals, and it bakes the same either way)
+    smooth = smooth_normals(positions, faces, weld=True)
+    unit = np.asarray(normals, np.float64)
+    unit = unit / np.maximum(np.linalg.norm(unit, axis=1, keepdims=True), 1e-20)
+    off = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", smooth, unit), -1.0, 1.0)))
+    used = np.unique(np.asarray(faces))
+    return {"flat_faces": float(flat.mean()), "split_vertices": float((counts[group] > 1).mean()),
+            "smooth_deviation_deg": float(np.median(off[used])) if len(used) else 0.0}
 
 
 def bounds_overlap(high_positions: np.ndarray, low_positions: np.ndarray) -> dict:
@@ -100,7 +114,8 @@ def input_warnings(high_positions: np.ndarray, low, low_source: str) -> list[dic
     out = []
     if low.info.get("normals_source") == "file":
         flat = flat_shading(low.positions, low.normals, low.faces)
-        if flat["flat_faces"] >= FLAT_FRACTION:
+        if (flat["flat_faces"] >= FLAT_FRACTION and flat["split_vertices"] >= 0.5
+                and flat["smooth_deviation_deg"] >= SMOOTH_DEGREES):
             out.append(_warning(
                 "flat_shaded_low",
                 f"the low-poly's normals are flat: {flat['flat_faces']:.0%} of its faces carry their face "
@@ -133,8 +148,15 @@ def result_warnings(stats: dict) -> list[dict]:
             f"(now {stats.get('front', 0):.4g} / {stats.get('back', 0):.4g})",
             ray_miss_rate=ray_rate, miss_rate=stats.get("miss_rate", 0.0), misses=stats.get("misses", 0),
             front=stats.get("front"), back=stats.get("back")))
+    if stats.get("high_winding") == "mixed":
+        out.append(_warning(
+            "mixed_winding",
+            "the high-poly's faces are wound both ways (more than 5 % of the probe hits face each way): "
+            "hits on faces turned away could not be told from the surface, so that test was off",
+            high_winding="mixed"))
     rejected, back = stats.get("rejected_strays", 0), stats.get("backfacing_samples", 0)
-    if rejected or back:
+    affected = rejected + back / max(1, stats.get("samples_per_texel", 1))
+    if affected > STRAY_FRACTION * stats.get("covered", 0):
         out.append(_warning(
             "stray_hits",
             f"hits that were not this part's surface: {back} samples met faces turned away (dropped), "

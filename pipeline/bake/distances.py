@@ -15,6 +15,7 @@ if TYPE_CHECKING:
 GAP_RATIO = 2.0    # a jump by this factor between sorted probe distances ends the surface's own
 FRONT_MARGIN = 1.5 # front = this x the largest outward distance below the first jump
 BACK_MARGIN = 1.5  # back = this x the 95th percentile of inward distances
+MIXED_WINDING = 0.05  # more than this share of nearest probe hits facing each way: mixed winding
 
 
 def default_distances(scene: RayScene, high_positions: np.ndarray, low: "LowPoly", probe: int = 128,
@@ -28,7 +29,8 @@ def default_distances(scene: RayScene, high_positions: np.ndarray, low: "LowPoly
 
 
 def probe_distances(scene: RayScene, high_positions: np.ndarray, low: "LowPoly", probe: int = 128,
-                    high_faces: np.ndarray | None = None) -> tuple[float, float, float]:
+                    high_faces: np.ndarray | None = None, face_normals: np.ndarray | None = None
+                    ) -> tuple[float, float, float]:
     """Default ray distances (front, back) and the high-poly's orientation, from probe rays.
 
     Probe points: the low-poly's vertices and its surface rasterised at ``probe``² texels. From
@@ -57,6 +59,8 @@ def probe_distances(scene: RayScene, high_positions: np.ndarray, low: "LowPoly",
         Side of the probe raster, texels.
     high_faces : (m, 3) int, optional
         The high-poly's triangles (for the facing test and the orientation).
+    face_normals : (m, 3) float, optional
+        Their normals (any length), when the caller has them already.
 
     Returns
     -------
@@ -64,7 +68,8 @@ def probe_distances(scene: RayScene, high_positions: np.ndarray, low: "LowPoly",
         Object units along the low-poly normal, outwards / inwards.
     orientation : float
         +1 when most nearest hits face the way the low surface does (counter-clockwise outward
-        high-poly), -1 when most face against it (a high-poly wound inside out).
+        high-poly), -1 when most face against it (a high-poly wound inside out), 0 when more than
+        ``MIXED_WINDING`` of them face each way (faces wound both ways: the facing test is off).
     """
     diag = float(np.linalg.norm(high_positions.max(axis=0) - high_positions.min(axis=0)))
     _, face, bary = rasterize(low.uvs[low.faces], probe, probe)
@@ -73,18 +78,22 @@ def probe_distances(scene: RayScene, high_positions: np.ndarray, low: "LowPoly",
     ta, fa, _ = scene.intersect(pts, nrm, diag)
     tb, fb, _ = scene.intersect(pts, -nrm, diag)
     orientation = 1.0
-    if high_faces is not None:
-        fn = face_cross(high_positions, high_faces)
+    if high_faces is not None or face_normals is not None:
+        fn = face_normals if face_normals is not None else face_cross(high_positions, high_faces)
         near_a = np.isfinite(ta) & (ta <= tb)
         near_b = np.isfinite(tb) & ~near_a
         facing = np.concatenate([np.einsum("ij,ij->i", fn[fa[near_a]], nrm[near_a]),
                                  np.einsum("ij,ij->i", fn[fb[near_b]], nrm[near_b])])
-        if len(facing) and np.count_nonzero(facing < 0) > np.count_nonzero(facing > 0):
+        against = np.count_nonzero(facing < 0) / max(1, len(facing))
+        if against > 0.5:
             orientation = -1.0
+        if min(against, 1.0 - against) > MIXED_WINDING:
+            orientation = 0.0  # faces wound both ways (a scan's flipped patches): no facing test
         for t, f in ((ta, fa), (tb, fb)):
             got = np.flatnonzero(np.isfinite(t))
-            away = orientation * np.einsum("ij,ij->i", fn[f[got]], nrm[got]) <= 0
-            t[got[away]] = np.inf
+            if orientation:
+                away = orientation * np.einsum("ij,ij->i", fn[f[got]], nrm[got]) <= 0
+                t[got[away]] = np.inf
     out = ta <= tb
     near = np.minimum(ta, tb)
     hit = np.isfinite(near)

@@ -85,7 +85,7 @@ def write_cone(folder: str, depth_u16: np.ndarray, res: int, files: dict, stage:
     stage.add("cone", time.perf_counter() - t0)
     return {"file": MAP_FILES["cone"], "method": "relaxed cone stepping (Policarpo & Oliveira, GPU Gems 3 ch. 18)",
             "encoding": "value e = sqrt(ratio), 16-bit, rounded down; ratio = UV units of horizontal travel "
-                        "per unit of normalised depth; sample at LOD 0 (see pipeline/cone.py)",
+                        "per unit of normalised depth; sample at LOD 0 (see docs/CONE.md)",
             "max_ratio": float(cone_mod.CONE_RATIO_MAX), "tile": False,
             "ratio_min": float(ratio.min()), "ratio_max": float(ratio.max())}
 

@@ -1,7 +1,7 @@
 """Low-poly generation backends: quadric edge-collapse decimation by pymeshlab (the default) or by
-fast-simplification (Fast-Quadric-Mesh-Simplification; 15-20x faster on million-face scans, within
-a few per cent of pymeshlab's Hausdorff distance to the high-poly: bench/bench_decimate.py,
-docs/PERFORMANCE.md).
+fast-simplification (Fast-Quadric-Mesh-Simplification: 1.9 s instead of 25 s for 1.3M faces to
+3000; its mean Hausdorff distance to the high-poly as small as pymeshlab's or smaller, its largest
+up to 1.6x larger on sharp bumps: bench/bench_decimate.py, docs/PERFORMANCE.md).
 """
 
 import numpy as np
@@ -26,7 +26,7 @@ def decimate(positions: np.ndarray, faces: np.ndarray, target_faces: int, decima
     decimator : {'pymeshlab', 'fast'}
         'pymeshlab': quadric edge collapse with boundary and normal preservation (no face flips)
         and optimal vertex placement (about 20 us per input face). 'fast':
-        ``fast_simplification.simplify`` with the border preserved (about 1 us per input face).
+        ``fast_simplification.simplify`` with the border preserved (about 1.5 us per input face).
 
     Returns
     -------

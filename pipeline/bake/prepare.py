@@ -134,7 +134,8 @@ def load_cage(cfg: BakeConfig, low: LowPoly, stage: Stages) -> np.ndarray | None
 
 def high_normals(high: Mesh) -> np.ndarray:
     """The high-poly's vertex normals, (n, 3) float32 unit: the file's, else area-weighted smooth."""
-    normals = high.normals if high.normals is not None else smooth_normals(high.positions, high.faces)
+    normals = (high.normals if high.normals is not None
+               else smooth_normals(high.positions, high.faces, cross=high.face_cross))
     return np.ascontiguousarray(normals, dtype=np.float32)
 
 

@@ -29,6 +29,7 @@ from itertools import repeat
 
 import numpy as np
 
+from pipeline.bake.kernels import LOADING
 from pipeline.errors import UserError
 
 BATCH = 1 << 16  # rays per work item: bounds the packet buffer (1344 B / 16 rays), feeds every thread
@@ -49,6 +50,7 @@ _RTC_DEVICE_PROPERTY_VERSION_MAJOR = 1
 
 _library = None  # the checked ctypes library, False once it failed
 _INIT_LOCK = threading.RLock()
+_KERNEL_LOCK = threading.Lock()
 _kernel = None  # the compiled packet kernels (pipeline.bake.rays_kernel), False where numba is missing
 
 
@@ -145,10 +147,14 @@ class RayScene:
     def _intersect_compiled(self, kernel, o, d, tf, groups, threads):
         """Packing, tracing and unpacking in compiled code (pipeline.bake.rays_kernel), no GIL."""
         k = len(tf)
-        lane = np.arange(k, dtype=np.int64) if groups is None else packet_lanes(groups, k)
-        n = (int(lane[-1]) + 16) // 16 * 16 if k else 0
-        slots = np.full(n, -1, dtype=np.int64)  # the ray in each lane slot (-1: an empty lane)
-        slots[lane] = np.arange(k)
+        if groups is None:  # rays in order, 16 a packet
+            n = (k + 15) // 16 * 16
+            slots = np.zeros(0, dtype=np.int64)
+        else:
+            lane = packet_lanes(groups, k)
+            n = (int(lane[-1]) + 16) // 16 * 16 if k else 0
+            slots = np.full(n, -1, dtype=np.int64)  # the ray in each lane slot (-1: an empty lane)
+            slots[lane] = np.arange(k)
         t = np.empty(k, dtype=np.float32)
         prim = np.empty(k, dtype=np.int64)
         uv = np.empty((2, k), dtype=np.float32)
@@ -358,10 +364,12 @@ def _load(path):
     return lib
 
 
-def _self_test(lib):
-    """One triangle, a packet of rays with known answers: the layout assumptions hold."""
+def _test_scene(lib):
+    """One triangle and 20 rays (a full packet and a partial one), traced the ctypes way.
+
+    Returns the scene, the rays' planes ``o``, ``d``, ``tfar``, their x, and the answers."""
     scene = _DirectScene(lib, np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32), np.array([[0, 1, 2]]))
-    k = 20  # a full packet and a partial one
+    k = 20
     x = np.linspace(0.05, 0.6, k, dtype=np.float32)
     o = np.stack([x, np.full(k, 0.2, np.float32), np.full(k, 2.0, np.float32)])
     d = np.zeros((3, k), np.float32)
@@ -370,22 +378,23 @@ def _self_test(lib):
     tfar[3] = 1.0  # too short to reach the plane (t = 4)
     t, prim, uv = np.empty(k, np.float32), np.empty(k, np.int32), np.empty((2, k), np.float32)
     scene.trace(o, d, tfar, t, prim, uv)
+    return scene, (o, d, tfar), x, (t, prim, uv)
+
+
+def _self_test(lib):
+    """One triangle, a packet of rays with known answers: the layout assumptions hold."""
+    _, _, x, (t, prim, uv) = _test_scene(lib)
     inside = x + 0.2 <= 1.0
     inside[3] = False
     ok = (np.array_equal(prim >= 0, inside) and np.allclose(t[inside], 4.0, atol=1e-5)
           and np.allclose(uv[0, inside], x[inside], atol=1e-5) and np.allclose(uv[1, inside], 0.2, atol=1e-5)
           and (prim[inside] == 0).all())
-    if ok:
-        _check_compiled(scene, o, d, tfar, t, prim, uv)
     return ok
 
 
-def _check_compiled(scene, o, d, tfar, t, prim, uv):
-    """The compiled kernel gives the ctypes path's answers to the bit, or it is not used."""
-    global _kernel
-    kernel = _compiled_kernel()
-    if kernel is None:
-        return
+def _self_test_kernel(lib, kernel):
+    """The compiled kernel gives the ctypes path's answers to the bit on the self-test's rays."""
+    scene, (o, d, tfar), _, (t, prim, uv) = _test_scene(lib)
     k = len(tfar)
     slots = np.full((k + 15) // 16 * 16, -1, dtype=np.int64)
     slots[:k] = np.arange(k)
@@ -394,26 +403,39 @@ def _check_compiled(scene, o, d, tfar, t, prim, uv):
     kernel.trace_slots(scene.lib.intersect16_address, scene._valid.ctypes.data, scene.scene, packet,
                        o, d, tfar, slots, 0, len(slots), t2, prim2, uv2)
     hit = prim >= 0
-    if not (np.array_equal(prim2, np.where(hit, prim, -1)) and np.array_equal(t2[hit], t[hit])
-            and np.isinf(t2[~hit]).all() and np.array_equal(uv2[:, hit], uv[:, hit])):
-        _kernel = False
+    return bool(hit.any() and np.array_equal(prim2, np.where(hit, prim, -1)) and np.array_equal(t2[hit], t[hit])
+                and np.isinf(t2[~hit]).all() and np.array_equal(uv2[:, hit], uv[:, hit]))
+
+
+def load_kernel():
+    """Import and check the compiled packet kernel (waits for it); the module, or None where numba
+    is missing, the check fails or ``PARALLAX_RAYS=ctypes``."""
+    global _kernel
+    with _KERNEL_LOCK:
+        if _kernel is None:
+            found = False
+            lib = _direct_library()
+            if lib is not None and os.environ.get("PARALLAX_RAYS", "") != "ctypes":
+                try:
+                    from pipeline.bake import rays_kernel
+                except ImportError:
+                    pass
+                else:
+                    found = rays_kernel if _self_test_kernel(lib, rays_kernel) else False
+            _kernel = found
+    return _kernel or None
 
 
 def _compiled_kernel():
-    """The compiled packet kernels (module), or None: then packets are packed by numpy and called
-    one by one through ctypes (``PARALLAX_RAYS=ctypes``, or numba missing)."""
-    global _kernel
-    if _kernel is None:
-        found = False
-        if os.environ.get("PARALLAX_RAYS", "") != "ctypes":
-            try:
-                from pipeline.bake import rays_kernel
-            except ImportError:
-                pass
-            else:
-                found = rays_kernel
-        _kernel = found
-    return _kernel or None
+    """The compiled packet kernel once it is ready, else None: then packets are packed by numpy
+    and called one by one through ctypes, with the same answers to the bit. While a background
+    thread loads it (``pipeline.bake.kernels.LOADING``), callers do not wait: they trace the
+    ctypes way meanwhile.
+    """
+    kernel = _kernel
+    if kernel is None:
+        return None if LOADING.is_set() else load_kernel()
+    return kernel or None
 
 
 def _direct_library():

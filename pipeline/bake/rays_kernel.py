@@ -1,11 +1,13 @@
-"""The compiled packet loop of :mod:`pipeline.bake.rays` (numba): ``rtcIntersect16`` on every packet
-of a buffer without returning to Python in between, and without the GIL.
+"""The compiled packet kernels of :mod:`pipeline.bake.rays` (numba): pack a batch of rays into
+``RTCRayHit16`` packets, call ``rtcIntersect16`` on each and unpack the hits, without returning to
+Python in between and without the GIL.
 
-Called from Python once per packet, Embree's traversal is half the time and the rest is the
-interpreter, which holds the GIL, so threads do not add up (docs/PERFORMANCE.md). The function's
-address is an argument (not a constant of the compiled code), so the code caches across processes;
-it is called with four 64-bit integers, as every 64-bit ABI Embree ships for passes
-pointers. Imported only by the ray backend, compiled once and cached next to this file.
+Called from Python once per packet through ``ctypes``, the interpreter's part was as long as
+Embree's traversal and held the GIL, so two threads traced at about 1.2 threads' rate
+(docs/PERFORMANCE.md). Embree's function address is an argument (not a constant of the compiled
+code), so the code caches across processes; it is called with four 64-bit integers, which is how
+the 64-bit ABIs Embree ships for pass pointers. Imported only by the ray backend; compiled once
+and cached next to this file.
 """
 
 import numba
@@ -46,7 +48,8 @@ def trace_slots(fn, valid, scene, packet, o, d, tfar, slots, s0, s1, t_out, prim
 
     ``slots[s]`` is the ray in lane slot ``s`` (-1: an empty lane, traced at the origin along +z
     with ``tfar = -1``, hitting nothing): exactly the packets ``rays._DirectScene.trace`` builds
-    from lanes laid out that way, so the answers are the same to the bit.
+    from lanes laid out that way, so the answers are the same to the bit. An empty ``slots``
+    means ray ``s`` in slot ``s`` (rays in order, the last packet padded).
 
     Parameters
     ----------
@@ -56,7 +59,7 @@ def trace_slots(fn, valid, scene, packet, o, d, tfar, slots, s0, s1, t_out, prim
         Work buffer, rows as ``rays._ORG_X`` ...
     o, d : (3, k) float32
     tfar : (k,) float32
-    slots : (n,) int64
+    slots : (n,) int64, or (0,): in order
     t_out : (k,) float32
         Hit distance, inf where missed (written).
     prim_out : (k,) int64
@@ -66,9 +69,17 @@ def trace_slots(fn, valid, scene, packet, o, d, tfar, slots, s0, s1, t_out, prim
     """
     ints = packet.view(np.uint32)
     addr = packet.ctypes.data
+    k = len(tfar)
+    ordered = len(slots) == 0
+    for j in range(16):  # the ray fields Embree never writes
+        packet[3, j] = 0.0  # tnear
+        packet[7, j] = 0.0  # time
+        ints[9, j] = _INVALID  # mask: every bit
+        ints[10, j] = 0  # id
+        ints[11, j] = 0  # flags
     for base in range(s0, s1, 16):
         for j in range(16):
-            r = slots[base + j]
+            r = (base + j if base + j < k else -1) if ordered else slots[base + j]
             if r >= 0:
                 packet[0, j] = o[0, r]
                 packet[1, j] = o[1, r]
@@ -85,16 +96,11 @@ def trace_slots(fn, valid, scene, packet, o, d, tfar, slots, s0, s1, t_out, prim
                 packet[5, j] = 0.0
                 packet[6, j] = 1.0
                 packet[8, j] = -1.0
-            packet[3, j] = 0.0  # tnear
-            packet[7, j] = 0.0  # time
-            ints[9, j] = _INVALID  # mask: every bit
-            ints[10, j] = 0  # id
-            ints[11, j] = 0  # flags
             ints[18, j] = _INVALID  # geomID
             ints[19, j] = _INVALID  # instID
         _call_ptr4(fn, valid, scene, addr, numba.int64(0))
         for j in range(16):
-            r = slots[base + j]
+            r = (base + j if base + j < k else -1) if ordered else slots[base + j]
             if r < 0:
                 continue
             if ints[18, j] == _INVALID:

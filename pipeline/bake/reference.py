@@ -2,9 +2,9 @@
 
 ``parallax compare`` draws the high-poly as the reference the baked maps approximate; with the
 reference inside the asset it needs no ``--high``. Meshes above the face budget are decimated
-(quadric edge collapse, pymeshlab): at the default 200k faces the GLB is about 6 MB (positions
-and normals, 24 bytes a vertex, about 100k vertices; 12 bytes a face) and holds the surface to
-well under a texel of a 2048² bake on the scans we measured (docs/BAKING.md).
+(quadric edge collapse, pymeshlab): at the default 200k faces the GLB is 4.8 MB (positions and
+normals, 24 bytes a vertex, 100k vertices; 12 bytes a face), measured on igea (269k faces,
+decimated in 1.6 s; docs/BAKING.md).
 """
 
 import os

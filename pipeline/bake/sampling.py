@@ -64,6 +64,43 @@ class SampleShader:
         tn : (3, s) float32
             Unit tangent-space normal ((0, 0, 1) where no hit).
         """
+        from pipeline.bake.kernels import shading_kernel
+
+        kernel = shading_kernel()  # the compiled path once loaded: the same results to the bit
+        if kernel is not None:
+            return self._shade_compiled(kernel, face, bary, valid, stage)
+        return self._shade_numpy(face, bary, valid, stage)
+
+    def _shade_compiled(self, kernel, face, bary, valid, stage):
+        """:meth:`__call__` by :mod:`pipeline.bake.shading_kernel`."""
+        s = len(face)
+        with stage("shading"):
+            b1, b2 = np.ascontiguousarray(bary[:, 1]), np.ascontiguousarray(bary[:, 2])
+            a = np.empty((self.coef.shape[1], s), dtype=np.float32)
+            d_out = np.empty((3, s), dtype=np.float32)
+            t_out = np.empty(s, dtype=np.float32)
+            cos_a = np.empty(s, dtype=np.float32)
+            kernel.sample_rays(self.coef, face, b1, b2, valid, self.front, self.cage, a, d_out, t_out, cos_a)
+            p, d_in = a[0:3], -d_out
+        with stage("rays"):
+            ta, fa, uva = self.scene.intersect(p.T, d_out.T, t_out, threads=1)
+            tb, fb, uvb = self.scene.intersect(p.T, d_in.T, np.where(valid, np.minimum(self.back, ta), -1.0),
+                                               threads=1)
+        with stage("shading"):
+            h = np.empty(s, dtype=np.float32)
+            hit = np.empty(s, dtype=bool)
+            tn = np.empty((3, s), dtype=np.float32)
+            facing = self.face_n is not None
+            n_back = kernel.shade_hits(a, face, self.face_w, ta, fa, uva, tb, fb, uvb, self.cage, cos_a,
+                                       self.high_faces, self.high_normals,
+                                       self.face_n if facing else np.zeros((3, 1), np.float32), facing, h, hit, tn)
+            if n_back:
+                with _LOCK:
+                    self.backfacing += n_back
+        return h, hit, tn
+
+    def _shade_numpy(self, face, bary, valid, stage):
+        """:meth:`__call__` in numpy (the reference the compiled path matches bit for bit)."""
         s = len(face)
         with stage("shading"):
             b1, b2 = np.ascontiguousarray(bary[:, 1]), np.ascontiguousarray(bary[:, 2])
@@ -197,6 +234,13 @@ class TexelGrid:
         hit_t = self.hit.reshape(-1)[base:base + n]
         local = texel - base
         if ss == 1:
+            from pipeline.bake.kernels import shading_kernel
+
+            kernel = shading_kernel()
+            if kernel is not None:  # the same bits in one pass
+                kernel.store_texels(local, face, h, hit, tn, self.normal_y == "dx", height, normal, face_t,
+                                    covered, hit_t)
+                return
             covered[local] = True
             hit_t[local] = hit
             height[local] = h
@@ -233,9 +277,16 @@ def post_process(height: np.ndarray, face: np.ndarray, filled: np.ndarray, low: 
     su_f, sv_f = np.append(su_f, 0.0), np.append(sv_f, 0.0)  # face -1 -> scale 0
     depth = np.empty((H, W), dtype=np.uint16)
     derived = np.empty((H, W, 3), dtype=np.uint16)
+    from pipeline.bake.kernels import shading_kernel
+
+    kernel = shading_kernel()  # the same bits in one pass per row band
 
     def rows(r0):
         r1 = min(H, r0 + POST_ROWS)
+        if kernel is not None:
+            kernel.post_rows(height, face, filled, su_f, sv_f, float(h_min), float(h_max), float(depth_zero),
+                             normal_y == "dx", r0, r1, depth, derived)
+            return
         keep = filled[r0:r1]
         d = maps.height_to_depth(height[r0:r1], h_min, h_max)
         d[~keep] = depth_zero

@@ -18,8 +18,10 @@ import dataclasses
 import math
 import os
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Self
 
 from pipeline.errors import UserError
 
@@ -118,10 +120,10 @@ class CheckConfig:
         if not 16 <= self.golden_size <= 2048:
             raise UserError(f"check setting golden_size = {self.golden_size} must lie in 16 .. 2048")
 
-    def replace(self, **changes):
+    def replace(self, **changes: Any) -> Self:
         return dataclasses.replace(self, **changes)
 
-    def to_dict(self):
+    def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
 
@@ -163,10 +165,10 @@ class DiffConfig:
     def __post_init__(self):
         _validate_numbers(self, "diff")
 
-    def replace(self, **changes):
+    def replace(self, **changes: Any) -> Self:
         return dataclasses.replace(self, **changes)
 
-    def to_dict(self):
+    def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
 
@@ -189,7 +191,7 @@ def _validate_numbers(config, section):
                 raise UserError(f"{section} setting {field.name} must be a string, not {value!r}")
 
 
-def find_pyproject(start=None):
+def find_pyproject(start: str | os.PathLike | None = None) -> Path | None:
     """The first ``pyproject.toml`` in ``start`` (default: the current directory) or its parents.
 
     Returns
@@ -247,7 +249,8 @@ def _from_table(cls, table, path, section):
         raise UserError(exc.message, path) from None
 
 
-def load_config(cls, section, config_path=None, start=None):
+def load_config(cls: type, section: str, config_path: str | os.PathLike | None = None,
+                start: str | os.PathLike | None = None) -> tuple[Any, str | None]:
     """Build ``cls`` (``CheckConfig`` or ``DiffConfig``) from a TOML file or pyproject.toml.
 
     Parameters
@@ -278,17 +281,19 @@ def load_config(cls, section, config_path=None, start=None):
     return _from_table(cls, table, pyproject, f"tool.parallax.{section}"), str(pyproject)
 
 
-def load_check_config(config_path=None, start=None):
+def load_check_config(config_path: str | os.PathLike | None = None,
+                      start: str | os.PathLike | None = None) -> tuple[CheckConfig, str | None]:
     """``load_config(CheckConfig, 'check', ...)``."""
     return load_config(CheckConfig, "check", config_path, start)
 
 
-def load_diff_config(config_path=None, start=None):
+def load_diff_config(config_path: str | os.PathLike | None = None,
+                     start: str | os.PathLike | None = None) -> tuple[DiffConfig, str | None]:
     """``load_config(DiffConfig, 'diff', ...)``."""
     return load_config(DiffConfig, "diff", config_path, start)
 
 
-def apply_overrides(config, assignments):
+def apply_overrides(config: CheckConfig | DiffConfig, assignments: Sequence[str]) -> CheckConfig | DiffConfig:
     """Override fields from ``NAME=VALUE`` strings (the ``--set`` flag); VALUE is parsed as TOML.
 
     Parameters

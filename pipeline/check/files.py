@@ -134,12 +134,14 @@ def check_decode(asset: CheckedAsset, config: CheckConfig) -> list:
             results.append(CheckResult("decode", "skip", f"{rel}: not decoded ({asset.broken[key]})", file=rel))
             continue
         try:
-            pixels = asset.map(key)
+            for _band in asset.bands(key):
+                pass  # every band decodes, one at a time
         except NotRun as exc:
             results.append(make_result("decode", False, f"{rel}: cannot be decoded: {asset.broken.get(key, exc)}",
                                        advice="the file is truncated or corrupt: re-bake", file=rel))
             continue
-        shape = f"{pixels.shape[1]}x{pixels.shape[0]}x{pixels.shape[2]}"
+        w, h = asset.resolution
+        shape = f"{w}x{h}x{EXPECTED_FORMAT[key][0]}"
         results.append(make_result("decode", True, f"{rel}: {shape} decoded",
                                    file=rel))
     return results

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.check.asset import MANIFEST, CheckedAsset
+from pipeline.check.asset import EXPECTED_FORMAT, MANIFEST, CheckedAsset
 from pipeline.check.config import QUANTUM_16, CheckConfig
 from pipeline.check.results import CheckResult, NotRun, fmt, make_result, one_line
 from pipeline.check.structure import glb_primitives
@@ -227,7 +227,7 @@ def _depth_texture_index(extras, gltf):
 
 
 def _compare_embedded(asset, glb, tex_index, key, channels=slice(None)):
-    from pipeline.asset.images import read_image
+    from pipeline.asset.images import read_image_rows
     gltf = glb.gltf
     textures, images, views = gltf.get("textures") or [], gltf.get("images") or [], gltf.get("bufferViews") or []
     if isinstance(tex_index, str):
@@ -240,29 +240,43 @@ def _compare_embedded(asset, glb, tex_index, key, channels=slice(None)):
     try:
         view = views[images[src]["bufferView"]]
         start = view.get("byteOffset", 0)
-        data = glb.binary[start:start + view["byteLength"]]
+        data = memoryview(glb.binary)[start:start + view["byteLength"]]  # no copy of a large image
     except (IndexError, KeyError, TypeError):
         return "points at a missing bufferView"
-    try:
-        reference = asset.map(key)
-    except NotRun as exc:
-        return f"not compared ({exc})"
+    if key in asset.broken:
+        return f"not compared ({asset.unusable(key)})"
+    w, h = asset.resolution
+    want = (h, w, EXPECTED_FORMAT[key][0])
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "embedded.png"
         path.write_bytes(data)
+        del data
         try:
-            pixels = read_image(path)
+            embedded = read_image_rows(path, asset.band_rows)
         except UserError as exc:
             return f"does not decode ({one_line(exc.message)})"
-    if channels != slice(None):
-        if pixels.shape[2] < (channels.stop or 0):
-            return f"has {pixels.shape[2]} channel(s), no channel {channels.stop - 1} for {asset.file_name(key)}"
-        pixels = pixels[:, :, channels]
-    if pixels.shape != reference.shape:
-        return f"is {pixels.shape[1]}x{pixels.shape[0]}x{pixels.shape[2]}, {asset.file_name(key)} is " \
-               f"{reference.shape[1]}x{reference.shape[0]}x{reference.shape[2]}"
-    diff = float(np.abs(pixels - reference).max())
+        try:
+            eh, ew, ec = embedded.shape
+            if channels != slice(None):
+                if ec < (channels.stop or 0):
+                    return f"has {ec} channel(s), no channel {channels.stop - 1} for {asset.file_name(key)}"
+                ec = len(range(ec)[channels])
+            if (eh, ew, ec) != want:
+                return f"is {ew}x{eh}x{ec}, {asset.file_name(key)} is {want[1]}x{want[0]}x{want[2]}"
+            worst = []
+            pixels = iter(embedded)
+            try:
+                for band in asset.bands(key):
+                    try:
+                        _, block = next(pixels)
+                    except UserError as exc:
+                        return f"does not decode ({one_line(exc.message)})"
+                    worst.append(np.abs(block[:, :, channels] - band.maps[0]).max())
+            except NotRun as exc:
+                return f"not compared ({exc})"
+        finally:
+            embedded.close()
+    diff = float(np.max(worst))  # np.max: a NaN anywhere is the result, as over the whole map
     if diff > 0.5 * QUANTUM_16:
         return f"differs from {asset.file_name(key)} by up to {diff * 65535:.0f} 16-bit steps"
     return None
-

@@ -13,12 +13,14 @@ import json
 import os
 import sys
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
+from typing import IO, Any
 
 STYLE = {"pass": "green", "warn": "yellow", "skip": "dim", "fail": "bold red", "error": "bold magenta"}
 WORD = {"pass": "PASS", "warn": "WARN", "skip": "SKIP", "fail": "FAIL", "error": "ERROR"}
 
 
-def summary(reports):
+def summary(reports: Sequence[Any]) -> dict[str, int]:
     """Counts of every status over all reports, and the overall exit code.
 
     Returns
@@ -34,7 +36,7 @@ def summary(reports):
     return counts
 
 
-def overall_exit_code(reports, strict=False):
+def overall_exit_code(reports: Sequence[Any], strict: bool = False) -> int:
     """2 when any could not run (an ``error`` row), else 1 when any row failed (or, with
     ``strict``, warned), else 0.
     """
@@ -46,7 +48,8 @@ def overall_exit_code(reports, strict=False):
     return 2 if 2 in codes else 0
 
 
-def print_table(reports, title="parallax check", file=None, verbose=False):
+def print_table(reports: Sequence[Any], title: str = "parallax check", file: IO[str] | None = None,
+                verbose: bool = False) -> None:
     """Print one table per report: check, result, measured, threshold, details, what to do.
 
     Parameters
@@ -88,7 +91,8 @@ def print_table(reports, title="parallax check", file=None, verbose=False):
                                                                                         else "fail"]))
 
 
-def report_document(reports, tool="parallax check", config=None, config_source=None):
+def report_document(reports: Sequence[Any], tool: str = "parallax check", config: Any = None,
+                    config_source: str | None = None) -> dict[str, Any]:
     """The JSON document: tool, version, config, summary and every report.
 
     Returns
@@ -105,7 +109,7 @@ def report_document(reports, tool="parallax check", config=None, config_source=N
     return doc
 
 
-def write_json(reports, path, **kwargs):
+def write_json(reports: Sequence[Any], path: str | os.PathLike, **kwargs: Any) -> str | os.PathLike:
     """Write :func:`report_document` as JSON to ``path`` ('-' = stdout)."""
     text = json.dumps(report_document(reports, **kwargs), indent=2, allow_nan=False) + "\n"
     if str(path) == "-":
@@ -115,7 +119,7 @@ def write_json(reports, path, **kwargs):
     return path
 
 
-def junit_tree(reports, tool="parallax check"):
+def junit_tree(reports: Sequence[Any], tool: str = "parallax check") -> ET.ElementTree:
     """JUnit XML for ``reports`` as an ElementTree."""
     root = ET.Element("testsuites", name=tool)
     totals = {"tests": 0, "failures": 0, "errors": 0, "skipped": 0}
@@ -155,7 +159,7 @@ def junit_tree(reports, tool="parallax check"):
     return ET.ElementTree(root)
 
 
-def write_junit(reports, path, tool="parallax check"):
+def write_junit(reports: Sequence[Any], path: str | os.PathLike, tool: str = "parallax check") -> str | os.PathLike:
     """Write :func:`junit_tree` to ``path`` ('-' = stdout)."""
     tree = junit_tree(reports, tool)
     ET.indent(tree)

@@ -71,7 +71,7 @@ def check_name(fn: Callable) -> str:
     return fn.__name__.removeprefix("check_")
 
 
-def run_check(fn: Callable, asset: CheckedAsset, config: CheckConfig, **kwargs) -> list:
+def run_check(fn: Callable, asset: CheckedAsset, config: CheckConfig, **kwargs: object) -> list:
     """Run one check, turning NotRun into ``skip`` and an unexpected exception into ``error``.
 
     Parameters
@@ -103,7 +103,7 @@ def run_check(fn: Callable, asset: CheckedAsset, config: CheckConfig, **kwargs) 
 
 
 def check_asset(folder: Union[str, os.PathLike], config: Optional[CheckConfig] = None,
-                extra: Sequence[Callable] = ()) -> AssetReport:
+                extra: Sequence[Callable] = (), band_rows: Optional[int] = None) -> AssetReport:
     """Run every check on a baked asset folder.
 
     Parameters
@@ -116,6 +116,9 @@ def check_asset(folder: Union[str, os.PathLike], config: Optional[CheckConfig] =
         More checks ``f(asset, config)`` run after :data:`CHECKS` when the manifest is usable,
         e.g. ``functools.partial(check_golden, golden=DIR, update=False)`` (``parallax check
         --golden``; the render side provides ``check_golden``, this package never imports it).
+    band_rows : int, optional
+        Rows per band when maps are streamed (:class:`CheckedAsset`; the results do not depend
+        on it, only memory and time do).
 
     Returns
     -------
@@ -130,7 +133,7 @@ def check_asset(folder: Union[str, os.PathLike], config: Optional[CheckConfig] =
     if not folder.is_dir():
         raise UserError("asset folder not found" if not folder.exists() else "is not a folder", folder)
     config = config or CheckConfig()
-    asset = CheckedAsset(folder)
+    asset = CheckedAsset(folder, band_rows=band_rows)
     start = time.perf_counter()
     checks = CHECKS
     results = run_check(checks[0], asset, config)

@@ -207,7 +207,7 @@ def glb_primitives(glb: GlbContainer) -> list:
         ``{'where': str, 'attributes': {name: (n, k) float64 array}, 'indices': (m,) int64 or None}``
         for every mode-4 (triangles) primitive; unreadable attributes are left out.
     """
-    out = []
+    out: list[dict] = []
     if glb.gltf is None:
         return out
     for m, mesh in enumerate(glb.gltf.get("meshes", []) if isinstance(glb.gltf.get("meshes"), list) else []):

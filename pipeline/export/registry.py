@@ -53,7 +53,7 @@ def engines(spec: str) -> tuple:
     return (spec,)
 
 
-def export(folder, engine: str, out) -> list:
+def export(folder: str | os.PathLike, engine: str, out: str | os.PathLike) -> list:
     """Export the asset folder for ``engine`` (a name or ``'all'``) into ``out``.
 
     One engine writes its files into ``out``; ``'all'`` writes ``out/<engine>/`` for each.

@@ -28,7 +28,7 @@ class AssetSource:
     manifest: dict
 
     @classmethod
-    def open(cls, folder) -> "AssetSource":
+    def open(cls, folder: str | os.PathLike) -> "AssetSource":
         """Load and check ``folder`` (an asset folder or its ``asset.json``).
 
         Raises
@@ -120,7 +120,7 @@ class AssetSource:
         return dest
 
 
-def write_png_u16(path, pixels: np.ndarray) -> str:
+def write_png_u16(path: str | os.PathLike, pixels: np.ndarray) -> str:
     """Write uint16 pixels (row 0 = top) as a 16-bit PNG, exactly."""
     from pipeline.asset.images import write_png
 

@@ -17,6 +17,7 @@ import base64
 import json
 import os
 import re
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -59,7 +60,7 @@ def three_dir() -> Path:
                 Path(__file__).resolve().parents[2] / "tools" / "node_modules" / "three" / "build")
 
 
-def glsl_library(files) -> str:
+def glsl_library(files: Sequence[str]) -> str:
     """The shader files concatenated in order, their ``#include`` lines dropped (the list holds
     every include, in dependency order)."""
     root = shader_dir()

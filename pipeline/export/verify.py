@@ -4,18 +4,25 @@ Each file is checked by its kind; each engine's settings are recomputed from the
 conversion functions of its module and compared with what the files hold (docs/ENGINES.md).
 """
 
+from __future__ import annotations
+
 import ast
 import json
 import math
 import os
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pipeline.errors import UserError
 from pipeline.export import godot, ktx2, unity, unreal
 from pipeline.export.source import AssetSource
+
+if TYPE_CHECKING:
+    from pipeline.export.registry import EngineExport
 
 
 @dataclass(frozen=True)
@@ -155,7 +162,7 @@ def _read_u16(path):
     return quantize(read_image(path), 16)
 
 
-def verify(asset_folder, exports) -> list:
+def verify(asset_folder: str | os.PathLike, exports: Sequence[EngineExport]) -> list:
     """Check every file of each :class:`~pipeline.export.registry.EngineExport`.
 
     Returns
@@ -185,7 +192,7 @@ def verify(asset_folder, exports) -> list:
     return findings
 
 
-def table(findings) -> str:
+def table(findings: Sequence[Finding]) -> str:
     """Plain-text table: engine, file / value, kind, ok, detail."""
     rows = [("engine", "file / value", "kind", "ok", "detail")] + [
         (f.engine, f.file, f.kind, "ok" if f.ok else "FAIL", f.detail) for f in findings]

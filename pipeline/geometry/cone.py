@@ -49,7 +49,7 @@ def _check_depth(depth):
     return depth
 
 
-def descending_sides(depth, tile=True):
+def descending_sides(depth: np.ndarray, tile: bool = True) -> np.ndarray:
     """Which sides of each texel column descend (the 4-neighbour across the side is deeper).
 
     Parameters
@@ -143,7 +143,7 @@ def _threads():
         return max(1, os.cpu_count() or 1)
 
 
-def relaxed_cone_map(depth, *, tile=True, max_ratio=CONE_RATIO_MAX):
+def relaxed_cone_map(depth: np.ndarray, *, tile: bool = True, max_ratio: float = CONE_RATIO_MAX) -> np.ndarray:
     """Bake the relaxed cone map of a depth map.
 
     Parameters
@@ -191,7 +191,7 @@ def relaxed_cone_map(depth, *, tile=True, max_ratio=CONE_RATIO_MAX):
     return out.astype(np.float32)
 
 
-def encode_cone(cone):
+def encode_cone(cone: np.ndarray) -> np.ndarray:
     """Cone ratios -> the stored texture value ``e = sqrt(ratio)``, on the 16-bit grid.
 
     Parameters
@@ -214,7 +214,7 @@ def encode_cone(cone):
     return k / 65535.0
 
 
-def decode_cone(encoded):
+def decode_cone(encoded: np.ndarray) -> np.ndarray:
     """Stored texture value (normalised [0, 1]) -> cone ratio: ``ratio = e * e`` (float64)."""
     e = np.asarray(encoded, dtype=np.float64)
     return e * e

@@ -154,9 +154,13 @@ def band(depth, sides, pyramid, offsets, rows, cols, tile, max_ratio, slack, r_s
                             continue
                         for j in range(int(lo_c) // size, int(hi_c) // size + 1):
                             key = block_key(pyramid, offsets, cols, start, i, j, kr, kc, rs, cs, ds, h, w)
-                            if key < limit:
-                                st_l[sp], st_i[sp], st_j[sp], st_kr[sp], st_kc[sp], st_key[sp] = (
-                                    start, i, j, kr, kc, key)
+                            if key < limit:  # (kept sorted, largest key first: the nearest is popped first)
+                                k = sp
+                                while k > 0 and st_key[k - 1] < key:
+                                    st_l[k], st_i[k], st_j[k] = st_l[k - 1], st_i[k - 1], st_j[k - 1]
+                                    st_kr[k], st_kc[k], st_key[k] = st_kr[k - 1], st_kc[k - 1], st_key[k - 1]
+                                    k -= 1
+                                st_l[k], st_i[k], st_j[k], st_kr[k], st_kc[k], st_key[k] = start, i, j, kr, kc, key
                                 sp += 1
             while sp > 0:
                 sp -= 1

@@ -74,6 +74,7 @@ def smooth_normals(
     faces: np.ndarray,
     weld: bool = True,
     weighting: Literal["area", "angle"] = "area",
+    cross: np.ndarray | None = None,
 ) -> np.ndarray:
     """Smooth unit vertex normals.
 
@@ -89,6 +90,8 @@ def smooth_normals(
     weighting : {'area', 'angle'}
         'area': each face counts with its area. 'angle': each face's unit normal counts with the
         corner angle (radians) at the vertex (less sensitive to how a surface is triangulated).
+    cross : (m, 3) float64, optional
+        ``face_cross(positions, faces)`` when the caller has it already (not modified).
 
     Returns
     -------
@@ -97,9 +100,9 @@ def smooth_normals(
     """
     positions = np.asarray(positions, dtype=np.float64)
     faces = np.asarray(faces)
-    fn = face_cross(positions, faces)  # length = 2 * area
+    fn = face_cross(positions, faces) if cross is None else cross  # length = 2 * area
     if weighting == "angle":
-        fn /= np.linalg.norm(fn, axis=1, keepdims=True)
+        fn = fn / np.linalg.norm(fn, axis=1, keepdims=True)
         tri = positions[faces]
         angles = []
         for k in range(3):

@@ -2,7 +2,8 @@
 
 The nearest source is SciPy's exact Euclidean feature transform (``distance_transform_edt`` with
 ``return_indices=True``), computed by a compiled port of it (:mod:`pipeline.geometry.padding_kernel`)
-that makes the same decisions, ties included, in about a tenth of the time and on every core.
+that makes the same decisions, ties included, in about a quarter of the CPU time and on every core
+(SciPy's own where numba is missing).
 """
 
 import os
@@ -15,12 +16,26 @@ ROW_BLOCK = 64  # rows per task of the row pass
 
 
 def _kernels():
-    """The compiled kernels, imported here so that importing this module stays cheap."""
+    """The compiled kernels (imported here so that importing this module stays cheap), or None
+    where numba is missing: then SciPy's own transform gives the same features."""
     try:
         from pipeline.geometry import padding_kernel
-    except ImportError as exc:  # numba is a declared dependency; the hint is for a broken environment
-        raise ImportError(f"edge padding needs numba (pip install numba): {exc}") from exc
+    except ImportError:
+        return None
     return padding_kernel
+
+
+def _scipy_transform(source, fill, p2):
+    from scipy import ndimage
+
+    h, w = source.shape
+    if not source.any():
+        return np.full((h, w), -1, dtype=np.int32)
+    ir, ic = ndimage.distance_transform_edt(~source, return_distances=False, return_indices=True)
+    if p2 >= 0:
+        rows = np.arange(h, dtype=np.int64)[:, None]
+        fill |= (ir - rows) ** 2 + (ic - np.arange(w, dtype=np.int64)) ** 2 <= p2
+    return (ir * w + ic).astype(np.int32)
 
 
 def _default_threads() -> int:
@@ -59,6 +74,8 @@ def feature_transform(source: np.ndarray, fill: np.ndarray | None = None, radius
     if fill is None:
         fill, radius = np.zeros((1, 1), bool), -1
     p2 = radius * radius if radius >= 0 else -1
+    if kernel is None:
+        return _scipy_transform(source, fill, p2)
     near = np.empty((h, w), dtype=np.int32)  # column features first, then overwritten row by row
     threads = threads or _default_threads()
     col_jobs = [(c, min(w, c + COLUMN_BLOCK)) for c in range(0, w, COLUMN_BLOCK)]
@@ -99,13 +116,13 @@ def nearest_source(source: np.ndarray, padding: int, fill: np.ndarray, threads: 
 
     Returns
     -------
-    target : (k,) int64
-        Flat indices of the texels to fill, ascending.
-    nearest : (k,) int64
+    target : (k,) int32
+        Flat indices of the texels to fill, ascending (int32: half the memory of int64 on big maps).
+    nearest : (k,) int32
         Flat index of the nearest source texel for each (SciPy's feature transform's, ties included).
     """
     h, w = source.shape
-    empty = np.zeros(0, np.int64), np.zeros(0, np.int64)
+    empty = np.zeros(0, np.int32), np.zeros(0, np.int32)
     if not source.any():
         return empty
     band = fill & ~source  # misses: always filled
@@ -113,10 +130,10 @@ def nearest_source(source: np.ndarray, padding: int, fill: np.ndarray, threads: 
         _near_misses(band, padding, threads)
     near = feature_transform(source, band, padding if padding > 0 else -1, threads)
     band &= ~source
-    target = np.flatnonzero(band)
+    target = np.flatnonzero(band).astype(np.int32)
     if len(target) == 0:
         return empty
-    return target, near.reshape(-1)[target].astype(np.int64)
+    return target, near.reshape(-1)[target]
 
 
 def _near_misses(band, padding, threads):
@@ -139,7 +156,7 @@ def pad(image: np.ndarray, target: np.ndarray, nearest: np.ndarray) -> np.ndarra
     Parameters
     ----------
     image : (H, W) or (H, W, C) ndarray
-    target, nearest : (k,) int64
+    target, nearest : (k,) int
         From :func:`nearest_source`.
     """
     flat = image.reshape(image.shape[0] * image.shape[1], -1)

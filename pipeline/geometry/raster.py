@@ -53,7 +53,7 @@ def _barycentric_planes(tri):
 
 
 def rasterize(uv_triangles: np.ndarray, width: int, height: int, row_range: tuple[int, int] | None = None,
-              max_samples: int = 1 << 23) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              max_samples: int = 1 << 23, kernel=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Find the triangle and barycentric coordinates of every covered sample centre.
 
     Parameters
@@ -65,7 +65,10 @@ def rasterize(uv_triangles: np.ndarray, width: int, height: int, row_range: tupl
     row_range : (int, int), optional
         Only rows ``r0 <= r < r1`` (tiles bound memory). Default: all rows.
     max_samples : int
-        Samples generated per batch (memory bound of the kernel).
+        Samples generated per batch (memory bound of the numpy path).
+    kernel : module, optional
+        :mod:`pipeline.geometry.raster_kernel` (the caller decides when numba is ready): the
+        samples in one compiled pass. The same output to the bit.
 
     Returns
     -------
@@ -112,6 +115,12 @@ def rasterize(uv_triangles: np.ndarray, width: int, height: int, row_range: tupl
     size = (r1 - r0) * width
     owner = np.full(size, -1, dtype=np.int64)
     dense_bary = np.zeros((size, 3), dtype=np.float32)
+    if kernel is not None:
+        kernel.fill_spans(span_face, span_y, xl, n, a[:, 1].astype(np.float32), a[:, 2].astype(np.float32),
+                          (rest[:, 1] + 0.0).astype(np.float32), (rest[:, 2] + 0.0).astype(np.float32),
+                          r0, width, owner, dense_bary)
+        local = np.flatnonzero(owner >= 0)
+        return local + base_index, owner[local], dense_bary[local]
     csum = np.cumsum(n)
     start = 0
     while start < len(n):

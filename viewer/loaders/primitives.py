@@ -90,7 +90,7 @@ def decode_embedded(data: bytes, where: str) -> np.ndarray:
     from pipeline.asset.images import max_texels
 
     try:
-        image = Image.open(io.BytesIO(bytes(data)))
+        image: Image.Image = Image.open(io.BytesIO(bytes(data)))
         w, h = image.size
         channels = len(image.getbands())
         if w * h * channels > max_texels():
