@@ -45,8 +45,18 @@ def measure(name, data, res, faces, uv_quality, folder):
     high = os.path.join(data, high_rel)
     low = os.path.join(data, low_rel) if low_rel else None
     t0 = time.perf_counter()
-    m = bake(BakeConfig(high=high, low=low, target_faces=faces, out=os.path.join(folder, name), resolution=res,
-                        uv_quality=uv_quality, quiet=True, force=True))
+    m = bake(
+        BakeConfig(
+            high=high,
+            low=low,
+            target_faces=faces,
+            out=os.path.join(folder, name),
+            resolution=res,
+            uv_quality=uv_quality,
+            quiet=True,
+            force=True,
+        )
+    )
     wall = time.perf_counter() - t0
     d = m["_dir"]
     h = read_image(os.path.join(d, "height.exr"))[:, :, 0]
@@ -55,14 +65,25 @@ def measure(name, data, res, faces, uv_quality, folder):
     acc = h[mask & ~miss]
     lo, hi = np.percentile(acc, [0.1, 99.9])
     st, low_info = m["stats"], m["inputs"]["low"]
-    return {"mesh": name, "resolution": res, "low_faces": low_info.get("faces"),
-            "covered": st["coverage"], "utilisation": st.get("xatlas_utilization"),
-            "unwrap_s": st.get("unwrap_s"), "range_ratio": float((acc.max() - acc.min()) / max(hi - lo, 1e-30)),
-            "ray_miss_rate": st["ray_miss_rate"], "miss_rate": st["miss_rate"],
-            "rejected": st["rejected_strays"], "backfacing": st["backfacing_samples"],
-            "fallback": st["fallback_closest"], "front": st["front"], "back": st["back"],
-            "height_scale_uv": m["parallax"]["height_scale_uv"], "warnings": [w["code"] for w in m["warnings"]],
-            "bake_s": round(wall, 2)}
+    return {
+        "mesh": name,
+        "resolution": res,
+        "low_faces": low_info.get("faces"),
+        "covered": st["coverage"],
+        "utilisation": st.get("xatlas_utilization"),
+        "unwrap_s": st.get("unwrap_s"),
+        "range_ratio": float((acc.max() - acc.min()) / max(hi - lo, 1e-30)),
+        "ray_miss_rate": st["ray_miss_rate"],
+        "miss_rate": st["miss_rate"],
+        "rejected": st["rejected_strays"],
+        "backfacing": st["backfacing_samples"],
+        "fallback": st["fallback_closest"],
+        "front": st["front"],
+        "back": st["back"],
+        "height_scale_uv": m["parallax"]["height_scale_uv"],
+        "warnings": [w["code"] for w in m["warnings"]],
+        "bake_s": round(wall, 2),
+    }
 
 
 def main(argv=None):
@@ -76,8 +97,10 @@ def main(argv=None):
     args = p.parse_args(argv)
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     rows = []
-    head = (f"{'mesh':<10} {'faces':>6} {'covered':>8} {'util':>6} {'unwrap s':>9} {'range/robust':>13} "
-            f"{'ray miss':>9} {'miss':>7} {'rejected':>9} {'fallback':>9} {'bake s':>7}  warnings")
+    head = (
+        f"{'mesh':<10} {'faces':>6} {'covered':>8} {'util':>6} {'unwrap s':>9} {'range/robust':>13} "
+        f"{'ray miss':>9} {'miss':>7} {'rejected':>9} {'fallback':>9} {'bake s':>7}  warnings"
+    )
     print(head)
     with tempfile.TemporaryDirectory() as folder:
         for name in args.meshes:
@@ -85,9 +108,12 @@ def main(argv=None):
             rows.append(r)
             util = f"{r['utilisation']:.3f}" if r["utilisation"] is not None else "-"
             unwrap = f"{r['unwrap_s']:.2f}" if r["unwrap_s"] is not None else "-"
-            print(f"{r['mesh']:<10} {r['low_faces']:>6} {r['covered']:>8.3f} {util:>6} {unwrap:>9} "
-                  f"{r['range_ratio']:>13.2f} {r['ray_miss_rate']:>9.2%} {r['miss_rate']:>7.2%} {r['rejected']:>9} "
-                  f"{r['fallback']:>9} {r['bake_s']:>7.1f}  {','.join(r['warnings']) or '-'}", flush=True)
+            print(
+                f"{r['mesh']:<10} {r['low_faces']:>6} {r['covered']:>8.3f} {util:>6} {unwrap:>9} "
+                f"{r['range_ratio']:>13.2f} {r['ray_miss_rate']:>9.2%} {r['miss_rate']:>7.2%} {r['rejected']:>9} "
+                f"{r['fallback']:>9} {r['bake_s']:>7.1f}  {','.join(r['warnings']) or '-'}",
+                flush=True,
+            )
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps({"rows": rows, "args": vars(args)}, indent=1))

@@ -72,14 +72,28 @@ def load_average():
 
 def run_bake(code, high, low, extra, res, out, supersample=1, tile=None, timeout=1800):
     """Run one bake as a child process; wall time, peak RSS and the manifest's stage times."""
-    cmd = [sys.executable, "-m", "parallax.cli", "bake", high, "--low", low, "--out", out,
-           "--resolution", str(res), "--quiet"] + extra
+    cmd = [
+        sys.executable,
+        "-m",
+        "parallax.cli",
+        "bake",
+        high,
+        "--low",
+        low,
+        "--out",
+        out,
+        "--resolution",
+        str(res),
+        "--quiet",
+    ] + extra
     if supersample > 1:
         cmd += ["--supersample", str(supersample)]
     if tile:
         cmd += ["--tile", str(tile)]
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(code)] + ([os.environ["PYTHONPATH"]]
-                                                                    if os.environ.get("PYTHONPATH") else [])))
+    env = dict(
+        os.environ,
+        PYTHONPATH=os.pathsep.join([str(code)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else [])),
+    )
     load = load_average()
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=str(code), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
@@ -88,23 +102,36 @@ def run_bake(code, high, low, extra, res, out, supersample=1, tile=None, timeout
     output = proc.stdout.read().decode(errors="replace")
     proc.stdout.close()
     rc = os.waitstatus_to_exitcode(status)
-    row = {"res": res, "supersample": supersample, "wall_s": wall, "peak_rss_mb": usage.ru_maxrss / 1024.0,
-           "cpu_s": usage.ru_utime + usage.ru_stime, "load_1min": load, "rc": rc}
+    row = {
+        "res": res,
+        "supersample": supersample,
+        "wall_s": wall,
+        "peak_rss_mb": usage.ru_maxrss / 1024.0,
+        "cpu_s": usage.ru_utime + usage.ru_stime,
+        "load_1min": load,
+        "rc": rc,
+    }
     if rc != 0:
         row["error"] = output.strip().splitlines()[-1] if output.strip() else f"exit {rc}"
         return row
     manifest = json.loads((Path(out) / "asset.json").read_text())
     st = manifest["stats"]
-    row.update(stages=st["timings_s"], total_s=st.get("total_s"), rays=st["rays"],
-               sha256={k: v["sha256"] for k, v in manifest["files"].items()})
+    row.update(
+        stages=st["timings_s"],
+        total_s=st.get("total_s"),
+        rays=st["rays"],
+        sha256={k: v["sha256"] for k, v in manifest["files"].items()},
+    )
     row["import_s"] = wall - (st.get("total_s") or 0.0)
     return row
 
 
 def ray_probe_child(code, case, res, folder, batches):
     """:func:`ray_probe` in a child process whose ``pipeline`` is ``code``'s."""
-    script = ("import json, sys; from bench.bench_bake import ray_probe; "
-              f"print(json.dumps(ray_probe({str(code)!r}, {case!r}, {res}, {str(folder)!r}, {list(batches)!r})))")
+    script = (
+        "import json, sys; from bench.bench_bake import ray_probe; "
+        f"print(json.dumps(ray_probe({str(code)!r}, {case!r}, {res}, {str(folder)!r}, {list(batches)!r})))"
+    )
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(code), str(REPO)]))
     out = subprocess.run([sys.executable, "-c", script], cwd=str(code), env=env, capture_output=True, text=True)
     if out.returncode != 0:
@@ -147,12 +174,25 @@ def ray_probe(code, case, res, folder, batches=(None,)):
         scene.intersect(p, -n, back)
         trace, cpu = time.perf_counter() - t0, time.process_time() - c0
         k = 2 * len(p)
-        rows.append({"case": case, "res": res, "faces": int(len(high.faces)), "rays": k,
-                     "batch": scene.batch, "threads": scene.threads, "load_s": load, "build_s": build,
-                     "trace_s": trace, "backend": getattr(scene, "backend", "embreex"),
-                     "cpu_s": cpu, "mrays_per_cpu_s": k / cpu / 1e6,
-                     "mrays_trace": k / trace / 1e6, "mrays_stage": k / (trace + build) / 1e6,
-                     "load_1min": load_average()})
+        rows.append(
+            {
+                "case": case,
+                "res": res,
+                "faces": int(len(high.faces)),
+                "rays": k,
+                "batch": scene.batch,
+                "threads": scene.threads,
+                "load_s": load,
+                "build_s": build,
+                "trace_s": trace,
+                "backend": getattr(scene, "backend", "embreex"),
+                "cpu_s": cpu,
+                "mrays_per_cpu_s": k / cpu / 1e6,
+                "mrays_trace": k / trace / 1e6,
+                "mrays_stage": k / (trace + build) / 1e6,
+                "load_1min": load_average(),
+            }
+        )
     return rows
 
 
@@ -162,8 +202,9 @@ def _fmt_stages(stages):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--cases", nargs="+", default=["cube", "sphere"],
-                   choices=("cube", "sphere", "bumpy_cube", "sphere1m"))
+    p.add_argument(
+        "--cases", nargs="+", default=["cube", "sphere"], choices=("cube", "sphere", "bumpy_cube", "sphere1m")
+    )
     p.add_argument("--res", nargs="+", type=int, default=[2048])
     p.add_argument("--supersample", nargs="+", type=int, default=[1])
     p.add_argument("--tile", type=int, help="--tile passed to the bake")
@@ -178,15 +219,19 @@ def main(argv=None):
     rows = []
     if args.rays:
         for res in args.res:
-            for row in ray_probe_child(args.code, "sphere1m", res, args.cases_dir,
-                                       batches=[b or None for b in args.batch]):
+            for row in ray_probe_child(
+                args.code, "sphere1m", res, args.cases_dir, batches=[b or None for b in args.batch]
+            ):
                 rows.append(row)
-                print(f"rays {row['case']} {row['res']}² {row['faces']} faces ({row['backend']}): {row['rays']} rays, "
-                      f"batch {row['batch']}, {row['threads']} threads: load {row['load_s']:.2f} s, "
-                      f"build {row['build_s']:.2f} s, "
-                      f"trace {row['trace_s']:.2f} s = {row['mrays_trace']:.1f} Mrays/s "
-                      f"({row['mrays_stage']:.1f} with the build; {row['mrays_per_cpu_s']:.1f} per CPU second); "
-                      f"load {row['load_1min']:.2f}", flush=True)
+                print(
+                    f"rays {row['case']} {row['res']}² {row['faces']} faces ({row['backend']}): {row['rays']} rays, "
+                    f"batch {row['batch']}, {row['threads']} threads: load {row['load_s']:.2f} s, "
+                    f"build {row['build_s']:.2f} s, "
+                    f"trace {row['trace_s']:.2f} s = {row['mrays_trace']:.1f} Mrays/s "
+                    f"({row['mrays_stage']:.1f} with the build; {row['mrays_per_cpu_s']:.1f} per CPU second); "
+                    f"load {row['load_1min']:.2f}",
+                    flush=True,
+                )
     else:
         with tempfile.TemporaryDirectory(prefix="bench-bake-") as tmp:
             for case in args.cases:
@@ -205,10 +250,13 @@ def main(argv=None):
                         if r.get("error"):
                             print(f"{case} {res}² ss{ss}: error: {r['error']}", flush=True)
                             continue
-                        print(f"{case} {res}² ss{ss}: wall {r['wall_s']:.2f} s (imports+startup "
-                              f"{r['import_s']:.2f}), peak {r['peak_rss_mb']:.0f} MB, cpu {r['cpu_s']:.1f} s, "
-                              f"{r['rays'] / max(r['stages'].get('rays', 0), 1e-9) / 1e6:.1f} Mrays/s (stage); "
-                              f"load {r['load_1min']:.2f}\n    {_fmt_stages(r['stages'])}", flush=True)
+                        print(
+                            f"{case} {res}² ss{ss}: wall {r['wall_s']:.2f} s (imports+startup "
+                            f"{r['import_s']:.2f}), peak {r['peak_rss_mb']:.0f} MB, cpu {r['cpu_s']:.1f} s, "
+                            f"{r['rays'] / max(r['stages'].get('rays', 0), 1e-9) / 1e6:.1f} Mrays/s (stage); "
+                            f"load {r['load_1min']:.2f}\n    {_fmt_stages(r['stages'])}",
+                            flush=True,
+                        )
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2))
     return 0

@@ -74,8 +74,9 @@ def timed(cmd, **kwargs):
     proc = subprocess.run(cmd, capture_output=True, text=True, **kwargs)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
-        raise SystemExit(f"failed ({proc.returncode}): {' '.join(map(str, cmd))}\n"
-                         f"{proc.stdout[-2000:]}{proc.stderr[-2000:]}")
+        raise SystemExit(
+            f"failed ({proc.returncode}): {' '.join(map(str, cmd))}\n{proc.stdout[-2000:]}{proc.stderr[-2000:]}"
+        )
     return wall
 
 
@@ -95,21 +96,34 @@ def main(argv=None):
         rows = []
 
         def row(label, wall, **extra):
-            rows.append({"run": label, "seconds": round(wall, 3), "assets": len(names),
-                         "assets_per_min": round(60.0 * len(names) / wall, 2), **extra})
+            rows.append(
+                {
+                    "run": label,
+                    "seconds": round(wall, 3),
+                    "assets": len(names),
+                    "assets_per_min": round(60.0 * len(names) / wall, 2),
+                    **extra,
+                }
+            )
             print(f"  {label:<18} {wall:8.2f} s", flush=True)
 
         print(f"{len(names)} assets, {args.resolution}², high-poly {2 * (args.grid - 1) ** 2} faces")
-        bake = " ".join(f'"{parallax}" bake "{work}/meshes/{n}.obj" --low "{work}/meshes/quad.obj" '
-                        f'--out "{work}/loop/{n}" --resolution {args.resolution} --name {n} --quiet;' for n in names)
+        bake = " ".join(
+            f'"{parallax}" bake "{work}/meshes/{n}.obj" --low "{work}/meshes/quad.obj" '
+            f'--out "{work}/loop/{n}" --resolution {args.resolution} --name {n} --quiet;'
+            for n in names
+        )
         row("loop bake", timed(["bash", "-ec", bake]))
         check = " ".join(f'"{parallax}" check "{work}/loop/{n}" --quiet;' for n in names)
         row("loop bake+check", rows[-1]["seconds"] + timed(["bash", "-ec", check]))
         first = None
         for n in args.workers:
             out = work / f"batch-w{n}"
-            row(f"batch w{n}", timed([parallax, "batch", str(library), "--out", str(out), "--workers", str(n),
-                                      "--quiet"]), workers=n)
+            row(
+                f"batch w{n}",
+                timed([parallax, "batch", str(library), "--out", str(out), "--workers", str(n), "--quiet"]),
+                workers=n,
+            )
             first = (out, n, rows[-1]["seconds"])
         out, n, first_s = first
         rerun_s = timed([parallax, "batch", str(library), "--out", str(out), "--workers", str(n), "--quiet"])
@@ -125,12 +139,22 @@ def main(argv=None):
         print(f"{r['run']:<18} {r['seconds']:8.2f} {r['assets_per_min']:11.1f} {loop / r['seconds']:12.2f}x")
     ratio = rows[-1]["fraction_of_first"]
     ok = ratio < RERUN_LIMIT and rows[-1]["up_to_date"] == len(names)
-    print(f"rerun: {rows[-1]['up_to_date']}/{len(names)} up to date, {ratio:.1%} of the first run "
-          f"({'under' if ok else 'NOT under'} {RERUN_LIMIT:.0%})")
-    result = {"bench": "batch", "assets": len(names), "resolution": args.resolution,
-              "high_faces": 2 * (args.grid - 1) ** 2, "cpus": os.cpu_count(), "load_avg_1min": os.getloadavg()[0],
-              "python": platform.python_version(), "time": time.strftime("%Y-%m-%dT%H:%M:%S"), "rows": rows,
-              "rerun_under_limit": ok}
+    print(
+        f"rerun: {rows[-1]['up_to_date']}/{len(names)} up to date, {ratio:.1%} of the first run "
+        f"({'under' if ok else 'NOT under'} {RERUN_LIMIT:.0%})"
+    )
+    result = {
+        "bench": "batch",
+        "assets": len(names),
+        "resolution": args.resolution,
+        "high_faces": 2 * (args.grid - 1) ** 2,
+        "cpus": os.cpu_count(),
+        "load_avg_1min": os.getloadavg()[0],
+        "python": platform.python_version(),
+        "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "rows": rows,
+        "rerun_under_limit": ok,
+    }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.out}")

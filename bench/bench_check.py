@@ -49,8 +49,18 @@ def bake_base(folder: Path) -> Path:
     if not (out / "asset.json").is_file():
         folder.mkdir(parents=True, exist_ok=True)
         low = scaled_cube_obj(folder)
-        bake(BakeConfig(high=str(mesh_file("bumpy-cube.obj")), low=low, out=str(out), resolution=BASE_SIZE,
-                        padding=8, front=2.5, back=0.5, quiet=True))
+        bake(
+            BakeConfig(
+                high=str(mesh_file("bumpy-cube.obj")),
+                low=low,
+                out=str(out),
+                resolution=BASE_SIZE,
+                padding=8,
+                front=2.5,
+                back=0.5,
+                quiet=True,
+            )
+        )
     return out
 
 
@@ -76,10 +86,11 @@ def _digest(path):
 
 def _upscale_rows(src, f):
     def rows(r0, r1):
-        block = src[r0 // f:(r1 - 1) // f + 1]
+        block = src[r0 // f : (r1 - 1) // f + 1]
         block = np.repeat(np.repeat(block, f, axis=0), f, axis=1)
         off = r0 - (r0 // f) * f
-        return block[off:off + r1 - r0]
+        return block[off : off + r1 - r0]
+
     return rows
 
 
@@ -102,15 +113,15 @@ def _replace_glb_image(path, png_path):
     """Rewrite the GLB with its (only) embedded image's bytes replaced by ``png_path``'s."""
     data = Path(path).read_bytes()
     jlen = struct.unpack("<I", data[12:16])[0]
-    gltf = json.loads(data[20:20 + jlen])
-    blen = struct.unpack("<I", data[20 + jlen:24 + jlen])[0]
-    binary = data[28 + jlen:28 + jlen + blen]
+    gltf = json.loads(data[20 : 20 + jlen])
+    blen = struct.unpack("<I", data[20 + jlen : 24 + jlen])[0]
+    binary = data[28 + jlen : 28 + jlen + blen]
     image_views = {img["bufferView"] for img in gltf.get("images", []) if "bufferView" in img}
     png = Path(png_path).read_bytes()
     parts, offset = [], 0
     for i, view in enumerate(gltf["bufferViews"]):
         start = view.get("byteOffset", 0)
-        chunk = png if i in image_views else binary[start:start + view["byteLength"]]
+        chunk = png if i in image_views else binary[start : start + view["byteLength"]]
         pad = (-offset) % 4
         parts.append(b"\0" * pad)
         offset += pad
@@ -179,6 +190,7 @@ def run_check(folder: Path, cap_gb=None) -> dict:
     def limit():
         if cap_gb:
             import resource
+
             cap = int(cap_gb * (1 << 30))
             resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
 
@@ -191,12 +203,26 @@ def run_check(folder: Path, cap_gb=None) -> dict:
     if report.is_file():
         doc = json.loads(report.read_text())
         for asset in doc.get("reports", [doc]):
-            rows += [{"name": r.get("name"), "file": r.get("file"), "status": r.get("status"),
-                      "measured": r.get("measured"), "value": r.get("value"),
-                      "seconds": r.get("seconds")} for r in asset.get("results", [])]
+            rows += [
+                {
+                    "name": r.get("name"),
+                    "file": r.get("file"),
+                    "status": r.get("status"),
+                    "measured": r.get("measured"),
+                    "value": r.get("value"),
+                    "seconds": r.get("seconds"),
+                }
+                for r in asset.get("results", [])
+            ]
         report.unlink()
-    return {"wall_s": wall, "peak_rss_mb": usage.ru_maxrss / 1024.0, "exit": proc.returncode,
-            "load_1min": load, "rows": rows, "stderr": proc.stderr.read().decode(errors="replace")[-2000:]}
+    return {
+        "wall_s": wall,
+        "peak_rss_mb": usage.ru_maxrss / 1024.0,
+        "exit": proc.returncode,
+        "load_1min": load,
+        "rows": rows,
+        "stderr": proc.stderr.read().decode(errors="replace")[-2000:],
+    }
 
 
 def main(argv=None):
@@ -205,8 +231,9 @@ def main(argv=None):
     parser.add_argument("--work", default="/tmp/bench_check", help="folder for the synthetic assets")
     parser.add_argument("--label", default="", help="suffix of the JSON file (e.g. before / after)")
     parser.add_argument("--keep", action="store_true", help="keep the synthetic assets")
-    parser.add_argument("--cap-gb", type=float, default=None,
-                        help="address-space limit of each check process, GB (a shared machine)")
+    parser.add_argument(
+        "--cap-gb", type=float, default=None, help="address-space limit of each check process, GB (a shared machine)"
+    )
     args = parser.parse_args(argv)
     work = Path(args.work)
     base = bake_base(work)
@@ -223,8 +250,11 @@ def main(argv=None):
         for r in row["rows"]:
             counts[r["status"]] = counts.get(r["status"], 0) + 1
         row["status_counts"] = counts
-        print(f"{size:>6}²  wall {row['wall_s']:7.1f} s  peak RSS {row['peak_rss_mb']:8.0f} MB  exit {row['exit']}  "
-              f"load {row['load_1min']:.2f}  rows {counts}", flush=True)
+        print(
+            f"{size:>6}²  wall {row['wall_s']:7.1f} s  peak RSS {row['peak_rss_mb']:8.0f} MB  exit {row['exit']}  "
+            f"load {row['load_1min']:.2f}  rows {counts}",
+            flush=True,
+        )
         if not args.keep:
             shutil.rmtree(folder, ignore_errors=True)
         out = REPO / "bench" / "results" / (f"check-{args.label}.json" if args.label else "check.json")

@@ -45,8 +45,15 @@ def demo_bake(size, folder):
     from pipeline.bake.samples import ensure_sample_assets
 
     high, low = ensure_sample_assets(str(REPO / "sample_assets"))
-    cfg = BakeConfig(high=high, low=low, out=os.path.join(folder, f"demo_{size}"), resolution=size,
-                     name="brick_wall", cone=False, quiet=True)
+    cfg = BakeConfig(
+        high=high,
+        low=low,
+        out=os.path.join(folder, f"demo_{size}"),
+        resolution=size,
+        name="brick_wall",
+        cone=False,
+        quiet=True,
+    )
     t0 = time.perf_counter()
     manifest = bake(cfg)
     wall = time.perf_counter() - t0
@@ -69,8 +76,9 @@ def file_depth(path, size):
 def old_kernel():
     """The previous kernel's module, from git history (None where git or the commit is missing)."""
     try:
-        src = subprocess.run(["git", "show", f"{OLD_KERNEL[0]}:{OLD_KERNEL[1]}"], cwd=REPO, check=True,
-                             capture_output=True, text=True).stdout
+        src = subprocess.run(
+            ["git", "show", f"{OLD_KERNEL[0]}:{OLD_KERNEL[1]}"], cwd=REPO, check=True, capture_output=True, text=True
+        ).stdout
     except (OSError, subprocess.CalledProcessError):
         return None
     # its only import of the asset layer was for the PNG helpers the bench does not use
@@ -114,8 +122,10 @@ def main(argv=None):
     old = old_kernel() if args.old else None
     if args.old and old is None:
         print("note: the previous kernel is not in this checkout's git history; --old skipped")
-    header = (f"{'input':<10} {'size':>9} {'mode':<6} {'kernel':<6} {'cone s':>8} {'cpu s':>8} "
-              f"{'rest s':>8} {'cone/rest':>9} {'same':>5} {'median':>8} {'load':>5}")
+    header = (
+        f"{'input':<10} {'size':>9} {'mode':<6} {'kernel':<6} {'cone s':>8} {'cpu s':>8} "
+        f"{'rest s':>8} {'cone/rest':>9} {'same':>5} {'median':>8} {'load':>5}"
+    )
     print(header)
     print("-" * len(header))
     rows = []
@@ -123,16 +133,29 @@ def main(argv=None):
     def record(name, size, tile, kernel, fn, depth, rest, reference=None):
         wall, cpu, cone = best_time(fn, depth, tile, args.repeat)
         same = None if reference is None else bool(np.array_equal(cone, reference))
-        row = {"input": name, "width": size, "height": size, "tile": tile, "kernel": kernel,
-               "cone_s": round(wall, 3), "cpu_s": round(cpu, 3), "rest_of_bake_s": rest,
-               "cone_over_rest": None if rest is None else round(wall / rest, 3), "equal_to_new": same,
-               "ratio_median": float(np.median(cone)), "ratio_min": float(cone.min()),
-               "load_1min": round(os.getloadavg()[0], 2)}
+        row = {
+            "input": name,
+            "width": size,
+            "height": size,
+            "tile": tile,
+            "kernel": kernel,
+            "cone_s": round(wall, 3),
+            "cpu_s": round(cpu, 3),
+            "rest_of_bake_s": rest,
+            "cone_over_rest": None if rest is None else round(wall / rest, 3),
+            "equal_to_new": same,
+            "ratio_median": float(np.median(cone)),
+            "ratio_min": float(cone.min()),
+            "load_1min": round(os.getloadavg()[0], 2),
+        }
         rows.append(row)
-        print(f"{name:<10} {f'{size}x{size}':>9} {'tile' if tile else 'clamp':<6} {kernel:<6} {wall:8.2f} "
-              f"{cpu:8.2f} {'' if rest is None else f'{rest:8.2f}':>8} "
-              f"{'' if rest is None else f'{wall / rest:9.2f}':>9} {'' if same is None else str(same):>5} "
-              f"{row['ratio_median']:8.4f} {row['load_1min']:5.2f}", flush=True)
+        print(
+            f"{name:<10} {f'{size}x{size}':>9} {'tile' if tile else 'clamp':<6} {kernel:<6} {wall:8.2f} "
+            f"{cpu:8.2f} {'' if rest is None else f'{rest:8.2f}':>8} "
+            f"{'' if rest is None else f'{wall / rest:9.2f}':>9} {'' if same is None else str(same):>5} "
+            f"{row['ratio_median']:8.4f} {row['load_1min']:5.2f}",
+            flush=True,
+        )
         return cone
 
     with tempfile.TemporaryDirectory(prefix="bench-cone-") as folder:
@@ -149,12 +172,20 @@ def main(argv=None):
                         record(Path(path).stem[:10], size, tile, "numpy", old.relaxed_cone_map, depth, None, cone)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    report = {"benchmark": "relaxed cone map bake (pipeline/geometry/cone.py) vs the rest of the demo bake",
-              "time": time.strftime("%Y-%m-%dT%H:%M:%S"), "repeat": args.repeat,
-              "first_call_s": round(first_call, 3), "depth_files": args.depth,
-              "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
-                          "python": platform.python_version(), "numpy": np.__version__},
-              "results": rows}
+    report = {
+        "benchmark": "relaxed cone map bake (pipeline/geometry/cone.py) vs the rest of the demo bake",
+        "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "repeat": args.repeat,
+        "first_call_s": round(first_call, 3),
+        "depth_files": args.depth,
+        "machine": {
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+        },
+        "results": rows,
+    }
     out.write_text(json.dumps(report, indent=2) + "\n")
     print(f"wrote {out}")
     return 0

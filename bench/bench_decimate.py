@@ -38,8 +38,11 @@ def case_path(name):
     if name == "sphere1m":
         return cases_mod.build_case("sphere1m").high
     shared = cases_mod.SHARED_DATA / "meshes"
-    return {"bumpy_cube": shared / "bumpy-cube.obj", "igea": shared / "igea.ply",
-            "bunny": shared / "stanford-bunny.obj"}[name]
+    return {
+        "bumpy_cube": shared / "bumpy-cube.obj",
+        "igea": shared / "igea.ply",
+        "bunny": shared / "stanford-bunny.obj",
+    }[name]
 
 
 def hausdorff(high_p, high_f, low_p, low_f, samples):
@@ -51,9 +54,15 @@ def hausdorff(high_p, high_f, low_p, low_f, samples):
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(low_p, np.float64), face_matrix=np.asarray(low_f, np.int32)))
     out = []
     for sampled, target in ((1, 0), (0, 1)):
-        r = ms.get_hausdorff_distance(sampledmesh=sampled, targetmesh=target, samplevert=True, sampleedge=True,
-                                      sampleface=True, samplenum=samples,
-                                      maxdist=pymeshlab.PercentageValue(50.0))
+        r = ms.get_hausdorff_distance(
+            sampledmesh=sampled,
+            targetmesh=target,
+            samplevert=True,
+            sampleedge=True,
+            sampleface=True,
+            samplenum=samples,
+            maxdist=pymeshlab.PercentageValue(50.0),
+        )
         out += [float(r["max"]), float(r["mean"])]
     return out
 
@@ -81,21 +90,43 @@ def main(argv=None):
                 lp, lf = decimate(mesh.positions, mesh.faces, target, dec)
                 cpu, wall = time.process_time() - c0, time.perf_counter() - w0
                 lh_max, lh_mean, hl_max, hl_mean = hausdorff(mesh.positions, mesh.faces, lp, lf, args.samples)
-                row = {"case": name, "high_faces": int(len(mesh.faces)), "target": target, "decimator": dec,
-                       "faces": int(len(lf)), "wall_s": wall, "cpu_s": cpu,
-                       "us_per_face": 1e6 * cpu / len(mesh.faces), "load_1min": load, "diagonal": diag,
-                       "hausdorff_low_to_high_max": lh_max / diag, "hausdorff_low_to_high_mean": lh_mean / diag,
-                       "hausdorff_high_to_low_max": hl_max / diag, "hausdorff_high_to_low_mean": hl_mean / diag}
+                row = {
+                    "case": name,
+                    "high_faces": int(len(mesh.faces)),
+                    "target": target,
+                    "decimator": dec,
+                    "faces": int(len(lf)),
+                    "wall_s": wall,
+                    "cpu_s": cpu,
+                    "us_per_face": 1e6 * cpu / len(mesh.faces),
+                    "load_1min": load,
+                    "diagonal": diag,
+                    "hausdorff_low_to_high_max": lh_max / diag,
+                    "hausdorff_low_to_high_mean": lh_mean / diag,
+                    "hausdorff_high_to_low_max": hl_max / diag,
+                    "hausdorff_high_to_low_mean": hl_mean / diag,
+                }
                 rows.append(row)
-                print(f"{name:10s} {len(mesh.faces):>8d} -> {len(lf):>6d} {dec:9s} wall {wall:6.2f} s  "
-                      f"cpu {cpu:6.2f} s ({row['us_per_face']:5.2f} us/face)  "
-                      f"low->high max {lh_max / diag:.2e} mean {lh_mean / diag:.2e}  "
-                      f"high->low max {hl_max / diag:.2e} mean {hl_mean / diag:.2e}  "
-                      f"(load {load:.2f})", flush=True)
+                print(
+                    f"{name:10s} {len(mesh.faces):>8d} -> {len(lf):>6d} {dec:9s} wall {wall:6.2f} s  "
+                    f"cpu {cpu:6.2f} s ({row['us_per_face']:5.2f} us/face)  "
+                    f"low->high max {lh_max / diag:.2e} mean {lh_mean / diag:.2e}  "
+                    f"high->low max {hl_max / diag:.2e} mean {hl_mean / diag:.2e}  "
+                    f"(load {load:.2f})",
+                    flush=True,
+                )
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps({"created": time.strftime("%Y-%m-%d %H:%M:%S"), "cpus": os.cpu_count(),
-                                          "note": "Hausdorff distances are fractions of the high-poly's "
-                                                  "bounding-box diagonal", "rows": rows}, indent=2))
+    Path(args.out).write_text(
+        json.dumps(
+            {
+                "created": time.strftime("%Y-%m-%d %H:%M:%S"),
+                "cpus": os.cpu_count(),
+                "note": "Hausdorff distances are fractions of the high-poly's bounding-box diagonal",
+                "rows": rows,
+            },
+            indent=2,
+        )
+    )
     print(f"wrote {args.out}")
     return 0
 

@@ -93,8 +93,8 @@ def _packed(scene, o, d, tfar):
     lanes[5] = 1.0
     lanes[6] = -1.0
     lanes[0:3, :k], lanes[3:6, :k], lanes[6, :k] = o.T, d.T, tfar
-    rows[rays._ORG_X:rays._ORG_Z + 1] = lanes[0:3].reshape(3, npk, 16)
-    rows[rays._DIR_X:rays._DIR_Z + 1] = lanes[3:6].reshape(3, npk, 16)
+    rows[rays._ORG_X : rays._ORG_Z + 1] = lanes[0:3].reshape(3, npk, 16)
+    rows[rays._DIR_X : rays._DIR_Z + 1] = lanes[3:6].reshape(3, npk, 16)
     rows[rays._TFAR] = lanes[6].reshape(npk, 16)
     ints[:, rays._MASK, :] = rays._INVALID
     ints[:, rays._GEOM, :] = rays._INVALID
@@ -172,8 +172,24 @@ def bake_rate(name, res, timeout=600):
     case = cases_mod.build_case(name)
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "asset")
-        cmd = [sys.executable, "-m", "parallax.cli", "bake", str(case.high), "--low", str(case.low), "--out", out,
-               "--resolution", str(res), "--front", repr(case.front), "--back", repr(case.back), "--quiet"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "parallax.cli",
+            "bake",
+            str(case.high),
+            "--low",
+            str(case.low),
+            "--out",
+            out,
+            "--resolution",
+            str(res),
+            "--front",
+            repr(case.front),
+            "--back",
+            repr(case.back),
+            "--quiet",
+        ]
         subprocess.run(cmd, check=True, cwd=REPO, timeout=timeout)
         st = json.loads(Path(out, "asset.json").read_text())["stats"]
     return st["rays"] / st["timings_s"]["rays"], st["timings_s"]["rays"], st["rays"]
@@ -192,8 +208,14 @@ def measure(name, res, threads, repeat, bake):
     tfar = np.concatenate([np.full(len(p), front, np.float32), np.minimum(np.float32(back), t_out)]).astype(np.float32)
     rws = np.concatenate([rows, rows + rows[-1] + 1])
     buf, pristine = _packed(scene._impl, o, d, tfar)
-    row = {"case": name, "resolution": res, "threads": threads, "rays": int(len(tfar)),
-           "high_faces": int(len(hf)), "load_1min_before": os.getloadavg()[0]}
+    row = {
+        "case": name,
+        "resolution": res,
+        "threads": threads,
+        "rays": int(len(tfar)),
+        "high_faces": int(len(hf)),
+        "load_1min_before": os.getloadavg()[0],
+    }
     row["embree_1_wall"], row["embree_1_cpu"] = embree_rate(trace, scene._impl, buf, pristine, 1, repeat)
     row["embree_n_wall"], row["embree_n_cpu"] = embree_rate(trace, scene._impl, buf, pristine, threads, repeat)
     row["ours_1_wall"], row["ours_1_cpu"] = ours_rate(scene, o, d, tfar, rws, 1, repeat)
@@ -226,25 +248,37 @@ def main(argv=None):
 
     threads = args.threads or available_cpus()
     rows = []
-    head = (f"{'case':9s} {'res':>5s} {'Mrays':>6s} | {'Embree/core':>11s} {'Embree x' + str(threads):>10s} "
-            f"{'trivial/core':>12s} {'ceiling':>8s} | {'ours/core':>9s} {'ours x' + str(threads):>8s} "
-            f"{'frac':>5s} | {'bake':>6s} {'frac':>5s}  load")
+    head = (
+        f"{'case':9s} {'res':>5s} {'Mrays':>6s} | {'Embree/core':>11s} {'Embree x' + str(threads):>10s} "
+        f"{'trivial/core':>12s} {'ceiling':>8s} | {'ours/core':>9s} {'ours x' + str(threads):>8s} "
+        f"{'frac':>5s} | {'bake':>6s} {'frac':>5s}  load"
+    )
     print("Mrays/s (per core: per CPU-second of one thread; x N: wall, N threads)")
     print(head)
     for name in args.cases:
         r = measure(name, args.res, threads, args.repeat, not args.no_bake)
         rows.append(r)
         m = 1e-6
-        bake = (f"{r['bake_rays_per_s'] * m:6.2f} {r['bake_fraction']:5.0%}" if "bake_fraction" in r
-                else f"{'-':>6s} {'-':>5s}")
-        print(f"{name:9s} {args.res:5d} {r['rays'] * m:6.2f} | {r['embree_1_cpu'] * m:11.2f} "
-              f"{r['embree_n_wall'] * m:10.2f} "
-              f"{r['trivial_1_cpu'] * m:12.2f} {r['ceiling'] * m:8.2f} | {r['ours_1_cpu'] * m:9.2f} "
-              f"{r['ours_n_wall'] * m:8.2f} {r['ours_trace_fraction']:5.0%} | {bake}  "
-              f"{r['load_1min_before']:.2f}-{r['load_1min_after']:.2f}", flush=True)
+        bake = (
+            f"{r['bake_rays_per_s'] * m:6.2f} {r['bake_fraction']:5.0%}"
+            if "bake_fraction" in r
+            else f"{'-':>6s} {'-':>5s}"
+        )
+        print(
+            f"{name:9s} {args.res:5d} {r['rays'] * m:6.2f} | {r['embree_1_cpu'] * m:11.2f} "
+            f"{r['embree_n_wall'] * m:10.2f} "
+            f"{r['trivial_1_cpu'] * m:12.2f} {r['ceiling'] * m:8.2f} | {r['ours_1_cpu'] * m:9.2f} "
+            f"{r['ours_n_wall'] * m:8.2f} {r['ours_trace_fraction']:5.0%} | {bake}  "
+            f"{r['load_1min_before']:.2f}-{r['load_1min_after']:.2f}",
+            flush=True,
+        )
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps({"created": time.strftime("%Y-%m-%d %H:%M:%S"), "cpus": os.cpu_count(),
-                                          "threads": threads, "rows": rows}, indent=2))
+    Path(args.out).write_text(
+        json.dumps(
+            {"created": time.strftime("%Y-%m-%d %H:%M:%S"), "cpus": os.cpu_count(), "threads": threads, "rows": rows},
+            indent=2,
+        )
+    )
     print(f"wrote {args.out}")
     return 0
 

@@ -34,20 +34,29 @@ def measure(folder, size, triangles, ctx):
     renderer = Renderer(ctx, scene, displaced_triangles=triangles)
     camera = scene.camera(60.0, 0.0, fit=True)
     try:
-        frames = {name: frame_time_ms(renderer, technique, camera, (size, size), settings)
-                  for name, technique, settings in (("normal", "normal", RenderSettings()),
-                                                    ("pom", "pom", RenderSettings()),
-                                                    ("pom_unclamped", "pom", RenderSettings(chart_clamp=False)))}
+        frames = {
+            name: frame_time_ms(renderer, technique, camera, (size, size), settings)
+            for name, technique, settings in (
+                ("normal", "normal", RenderSettings()),
+                ("pom", "pom", RenderSettings()),
+                ("pom_unclamped", "pom", RenderSettings(chart_clamp=False)),
+            )
+        }
     finally:
         renderer.release()
     res = max(scene.maps.depth.shape)
     inside = radius[radius > 0] * res
-    return {"asset": str(folder), "faces": int(len(scene.mesh.faces)),
-            "charts": int(len(np.unique(chart_ids(scene.mesh.uvs, scene.mesh.faces)))),
-            "reference_depth": scene.reference_depth, "chart_map_s": chart_s,
-            "chart_radius_texels_p50": float(np.median(inside)) if inside.size else 0.0,
-            "displaced_triangles": int(len(mesh.faces)), "displaced_prepare_s": displaced_s,
-            "frame_ms": frames}
+    return {
+        "asset": str(folder),
+        "faces": int(len(scene.mesh.faces)),
+        "charts": int(len(np.unique(chart_ids(scene.mesh.uvs, scene.mesh.faces)))),
+        "reference_depth": scene.reference_depth,
+        "chart_map_s": chart_s,
+        "chart_radius_texels_p50": float(np.median(inside)) if inside.size else 0.0,
+        "displaced_triangles": int(len(mesh.faces)),
+        "displaced_prepare_s": displaced_s,
+        "frame_ms": frames,
+    }
 
 
 def main(argv=None):
@@ -61,13 +70,17 @@ def main(argv=None):
 
     ctx = standalone_context()
     rows = [measure(a, args.size, args.triangles, ctx) for a in args.assets]
-    print(f"{'asset':40s} {'faces':>6s} {'charts':>6s} {'d0':>5s} {'chart s':>8s} {'r50 tx':>7s} "
-          f"{'displ s':>8s} {'normal ms':>9s} {'pom ms':>7s} {'unclamped':>9s}")
+    print(
+        f"{'asset':40s} {'faces':>6s} {'charts':>6s} {'d0':>5s} {'chart s':>8s} {'r50 tx':>7s} "
+        f"{'displ s':>8s} {'normal ms':>9s} {'pom ms':>7s} {'unclamped':>9s}"
+    )
     for r in rows:
         f = r["frame_ms"]
-        print(f"{r['asset'][-40:]:40s} {r['faces']:6d} {r['charts']:6d} {r['reference_depth']:5.2f} "
-              f"{r['chart_map_s']:8.3f} {r['chart_radius_texels_p50']:7.1f} {r['displaced_prepare_s']:8.2f} "
-              f"{f['normal']:9.2f} {f['pom']:7.2f} {f['pom_unclamped']:9.2f}")
+        print(
+            f"{r['asset'][-40:]:40s} {r['faces']:6d} {r['charts']:6d} {r['reference_depth']:5.2f} "
+            f"{r['chart_map_s']:8.3f} {r['chart_radius_texels_p50']:7.1f} {r['displaced_prepare_s']:8.2f} "
+            f"{f['normal']:9.2f} {f['pom']:7.2f} {f['pom_unclamped']:9.2f}"
+        )
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     with open(args.out, "w") as out:
         json.dump({"gl": ctx.info.get("GL_RENDERER"), "size": args.size, "rows": rows}, out, indent=2)

@@ -152,8 +152,12 @@ def _frame(low):
     tri = np.empty(len(me.loop_triangles) * 3, np.int64)
     me.loop_triangles.foreach_get("loops", tri)
     tri = tri.reshape(-1, 3)
-    return {"corner_uvs": uvs.reshape(-1, 2)[tri], "corner_normals": normals.reshape(-1, 3)[tri],
-            "corner_tangents": tangents.reshape(-1, 3)[tri], "corner_signs": signs[tri]}
+    return {
+        "corner_uvs": uvs.reshape(-1, 2)[tri],
+        "corner_normals": normals.reshape(-1, 3)[tri],
+        "corner_tangents": tangents.reshape(-1, 3)[tri],
+        "corner_signs": signs[tri],
+    }
 
 
 def main(argv=None):
@@ -193,8 +197,9 @@ def main(argv=None):
     high.data.materials.append(high_mat)
     low_mat, low_geometry, low_emission = _emission_material("bench_low", images["normal"])
     low.data.materials.append(low_mat)
-    bake_common = dict(margin=args.padding, margin_type="EXTEND", target="IMAGE_TEXTURES",
-                       use_clear=True, save_mode="INTERNAL")
+    bake_common = dict(
+        margin=args.padding, margin_type="EXTEND", target="IMAGE_TEXTURES", use_clear=True, save_mode="INTERNAL"
+    )
     t = stage("setup", t)
 
     def select(selected_to_active):
@@ -207,14 +212,27 @@ def main(argv=None):
 
     select(True)
     t = time.perf_counter()
-    bpy.ops.object.bake(type="NORMAL", normal_space="TANGENT", normal_r="POS_X", normal_g="POS_Y",
-                        normal_b="POS_Z", use_selected_to_active=True, cage_extrusion=args.front,
-                        max_ray_distance=args.front + args.back, **bake_common)
+    bpy.ops.object.bake(
+        type="NORMAL",
+        normal_space="TANGENT",
+        normal_r="POS_X",
+        normal_g="POS_Y",
+        normal_b="POS_Z",
+        use_selected_to_active=True,
+        cage_extrusion=args.front,
+        max_ray_distance=args.front + args.back,
+        **bake_common,
+    )
     t = stage("bake_normal", t)
 
     _target(low_mat, images["P_high"])
-    bpy.ops.object.bake(type="EMIT", use_selected_to_active=True, cage_extrusion=args.front,
-                        max_ray_distance=args.front + args.back, **bake_common)
+    bpy.ops.object.bake(
+        type="EMIT",
+        use_selected_to_active=True,
+        cage_extrusion=args.front,
+        max_ray_distance=args.front + args.back,
+        **bake_common,
+    )
     t = stage("bake_position_high", t)
 
     select(False)
@@ -244,10 +262,18 @@ def main(argv=None):
     t = stage("save", t)
     timings["total"] = time.perf_counter() - t_start
 
-    info = {"tool": "blender", "blender": bpy.app.version_string, "resolution": res,
-            "front": args.front, "back": args.back, "padding": args.padding,
-            "threads": scene.render.threads, "timings_s": timings,
-            "high_faces": len(high.data.polygons), "low_faces": len(low.data.polygons)}
+    info = {
+        "tool": "blender",
+        "blender": bpy.app.version_string,
+        "resolution": res,
+        "front": args.front,
+        "back": args.back,
+        "padding": args.padding,
+        "threads": scene.render.threads,
+        "timings_s": timings,
+        "high_faces": len(high.data.polygons),
+        "low_faces": len(low.data.polygons),
+    }
     if args.diagnostics:
         t = time.perf_counter()
         np.save(os.path.join(args.out, "P_high.npy"), p_high)

@@ -83,9 +83,14 @@ class Case:
     bump: Optional[Bump] = None
 
     def to_dict(self):
-        out = {"name": self.name, "high": str(self.high), "low": str(self.low),
-               "front": self.front, "back": self.back,
-               "bump": None if self.bump is None else vars(self.bump).copy()}
+        out = {
+            "name": self.name,
+            "high": str(self.high),
+            "low": str(self.low),
+            "front": self.front,
+            "back": self.back,
+            "bump": None if self.bump is None else vars(self.bump).copy(),
+        }
         for key in ("high", "low"):
             out[key + "_sha256"] = file_sha256(getattr(self, key))
         return out

@@ -35,12 +35,16 @@ class TangentFrame:
     @classmethod
     def from_npz(cls, path):
         data = np.load(path)
-        return cls(data["corner_uvs"], data["corner_normals"], data["corner_tangents"],
-                   data["corner_signs"])
+        return cls(data["corner_uvs"], data["corner_normals"], data["corner_tangents"], data["corner_signs"])
 
     def save(self, path):
-        np.savez(path, corner_uvs=self.corner_uvs, corner_normals=self.corner_normals,
-                 corner_tangents=self.corner_tangents, corner_signs=self.corner_signs)
+        np.savez(
+            path,
+            corner_uvs=self.corner_uvs,
+            corner_normals=self.corner_normals,
+            corner_tangents=self.corner_tangents,
+            corner_signs=self.corner_signs,
+        )
 
     def at_texels(self, texels, resolution):
         """Interpolated frame at flat texel indices (NaN where no triangle of this frame covers one).
@@ -139,8 +143,7 @@ def read_glb_frame(path):
         normals.append(prim.normals.astype(np.float64)[f])
         tangents.append(prim.tangents[:, :3].astype(np.float64)[f])
         signs.append(prim.tangents[:, 3].astype(np.float64)[f])
-    return TangentFrame(np.concatenate(uvs), np.concatenate(normals), np.concatenate(tangents),
-                        np.concatenate(signs))
+    return TangentFrame(np.concatenate(uvs), np.concatenate(normals), np.concatenate(tangents), np.concatenate(signs))
 
 
 def _stats(values, prefix, percentiles=(50, 99)):
@@ -185,8 +188,9 @@ def accuracy(truth, height=None, normals=None, missed=None):
         err = np.where(keep, np.abs(height - truth.h_mesh), np.nan)
         out.update(_stats(err, "height_err", (50, 99)))
         if truth.h_analytic is not None:
-            out.update(_stats(np.where(keep, np.abs(height - truth.h_analytic), np.nan),
-                              "height_err_analytic", (50, 99)))
+            out.update(
+                _stats(np.where(keep, np.abs(height - truth.h_analytic), np.nan), "height_err_analytic", (50, 99))
+            )
     if normals is not None:
         reference = truth.n_analytic if truth.n_analytic is not None else truth.n_mesh
         out["normal_reference"] = "analytic" if truth.n_analytic is not None else "high vertex normals"

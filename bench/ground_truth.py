@@ -25,6 +25,7 @@ _RAY_CHUNK = 1 << 21
 
 # ------------------------------------------------------------------------------ analytic surface
 
+
 def bump_radius(u, amplitude, frequency):
     """``r(u) = 1 + amplitude * sin(f u_x) sin(f u_y) sin(f u_z)``.
 
@@ -46,8 +47,7 @@ def _bump_gradient(u, amplitude, frequency):
     s = np.sin(frequency * u)
     c = np.cos(frequency * u)
     k = amplitude * frequency
-    return k * np.stack([c[:, 0] * s[:, 1] * s[:, 2], s[:, 0] * c[:, 1] * s[:, 2],
-                         s[:, 0] * s[:, 1] * c[:, 2]], axis=1)
+    return k * np.stack([c[:, 0] * s[:, 1] * s[:, 2], s[:, 0] * c[:, 1] * s[:, 2], s[:, 0] * s[:, 1] * c[:, 2]], axis=1)
 
 
 def _implicit(p, amplitude, frequency):
@@ -135,6 +135,7 @@ def intersect_bump(origins, directions, h_guess, h_min, h_max, amplitude, freque
 
 # ---------------------------------------------------------------------------- triangle ray cast
 
+
 def cast_first_hit(vertices, faces, origins, directions, t_max):
     """First hit of each ray on a triangle mesh, exact in float64.
 
@@ -161,16 +162,18 @@ def cast_first_hit(vertices, faces, origins, directions, t_max):
     faces = np.asarray(faces, dtype=np.int64)
     centre = vertices.mean(axis=0)
     scene = rtcore_scene.EmbreeScene()
-    TriangleMesh(scene=scene, vertices=(vertices - centre).astype(np.float32),
-                 indices=faces.astype(np.int32))
+    TriangleMesh(scene=scene, vertices=(vertices - centre).astype(np.float32), indices=faces.astype(np.int32))
     n = len(origins)
     t_max = np.broadcast_to(np.asarray(t_max, dtype=np.float64), (n,))
     face = np.empty(n, dtype=np.int64)
     for s in range(0, n, _RAY_CHUNK):
         e = min(n, s + _RAY_CHUNK)
-        result = scene.run((origins[s:e] - centre).astype(np.float32),
-                           directions[s:e].astype(np.float32),
-                           dists=(t_max[s:e] * (1 + 1e-6)).astype(np.float32), output=1)
+        result = scene.run(
+            (origins[s:e] - centre).astype(np.float32),
+            directions[s:e].astype(np.float32),
+            dists=(t_max[s:e] * (1 + 1e-6)).astype(np.float32),
+            output=1,
+        )
         face[s:e] = result["primID"]
     t = np.full(n, np.nan)
     bary = np.zeros((n, 3))
@@ -191,6 +194,7 @@ def cast_first_hit(vertices, faces, origins, directions, t_max):
 
 
 # -------------------------------------------------------------------------------- per texel
+
 
 @dataclass(frozen=True)
 class TexelTruth:
@@ -269,8 +273,7 @@ def rays_truth(high_vertices, high_faces, P, N, front, back, bump=None, high_nor
     hit = face >= 0
     n_mesh[hit] = texels_mod.interpolate(high_normals[high_faces], face[hit], bary[hit])
     n_mesh[hit] /= np.linalg.norm(n_mesh[hit], axis=1, keepdims=True)
-    out = {"h_mesh": h_mesh, "h_nearest": h_nearest, "n_mesh": n_mesh,
-           "h_analytic": None, "n_analytic": None}
+    out = {"h_mesh": h_mesh, "h_nearest": h_nearest, "n_mesh": n_mesh, "h_analytic": None, "n_analytic": None}
     if bump is not None:
         h = intersect_bump(P, N, h_mesh, -back, front, bump.amplitude, bump.frequency)
         normal = np.full(P.shape, np.nan)
@@ -303,10 +306,11 @@ def texel_truth(case, resolution, low=None, high=None, high_normals=None, chunk=
         high_normals = smooth_normals(high_v, high_f)
     texels, faces, bary = texels_mod.rasterize(low.corner_uvs, resolution)
     P, N = low_samples(low, faces, bary)
-    parts = [rays_truth(high_v, high_f, P[s:s + chunk], N[s:s + chunk], case.front, case.back,
-                        case.bump, high_normals) for s in range(0, len(P), chunk)]
+    parts = [
+        rays_truth(high_v, high_f, P[s : s + chunk], N[s : s + chunk], case.front, case.back, case.bump, high_normals)
+        for s in range(0, len(P), chunk)
+    ]
     if not parts:
         parts = [rays_truth(high_v, high_f, P, N, case.front, case.back, case.bump, high_normals)]
-    merged = {key: (None if parts[0][key] is None else np.concatenate([p[key] for p in parts]))
-              for key in parts[0]}
+    merged = {key: (None if parts[0][key] is None else np.concatenate([p[key] for p in parts])) for key in parts[0]}
     return TexelTruth(resolution, texels, faces, bary, P, N, **merged)

@@ -101,8 +101,7 @@ def read_obj_low(path):
         normals = np.asarray(normals, dtype=np.float64)
         normals /= np.linalg.norm(normals, axis=1, keepdims=True)
         normal_faces = corners[:, :, 2]
-    return LowMesh(positions, faces, np.asarray(uvs, dtype=np.float64), corners[:, :, 1],
-                   normals, normal_faces)
+    return LowMesh(positions, faces, np.asarray(uvs, dtype=np.float64), corners[:, :, 1], normals, normal_faces)
 
 
 def write_ply(path, vertices, faces):
@@ -111,9 +110,11 @@ def write_ply(path, vertices, faces):
     rows = np.empty(len(faces), dtype=[("n", "u1"), ("i", "<i4", (3,))])
     rows["n"] = 3
     rows["i"] = faces
-    header = ("ply\nformat binary_little_endian 1.0\n"
-              f"element vertex {len(vertices)}\nproperty float x\nproperty float y\nproperty float z\n"
-              f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n")
+    header = (
+        "ply\nformat binary_little_endian 1.0\n"
+        f"element vertex {len(vertices)}\nproperty float x\nproperty float y\nproperty float z\n"
+        f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n"
+    )
     with open(path, "wb") as fh:
         fh.write(header.encode("ascii"))
         fh.write(vertices.tobytes())

@@ -105,9 +105,14 @@ def main(argv=None):
 
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=P, v_normals_matrix=N), "texels")
     cloud_id = ms.current_mesh_id()
-    ms.transfer_attributes_per_vertex(sourcemesh=high_id, targetmesh=cloud_id, geomtransfer=True,
-                                      normaltransfer=True, colortransfer=False,
-                                      upperbound=pymeshlab.PureValue(args.front + args.back))
+    ms.transfer_attributes_per_vertex(
+        sourcemesh=high_id,
+        targetmesh=cloud_id,
+        geomtransfer=True,
+        normaltransfer=True,
+        colortransfer=False,
+        upperbound=pymeshlab.PureValue(args.front + args.back),
+    )
     cloud = ms.mesh(cloud_id)
     Q = cloud.vertex_matrix()
     normals = cloud.vertex_normal_matrix()
@@ -129,8 +134,7 @@ def main(argv=None):
     height_map[texel_ids, 0] = height
     normal_map = np.tile(np.array([0.5, 0.5, 1.0], np.float32), (res * res, 1))
     normal_map[texel_ids] = encoded
-    height_map, normal_map = pad([height_map.reshape(res, res, 1), normal_map.reshape(res, res, 3)],
-                                 mask, args.padding)
+    height_map, normal_map = pad([height_map.reshape(res, res, 1), normal_map.reshape(res, res, 3)], mask, args.padding)
     misses = np.zeros(res * res, np.float32)
     misses[texel_ids[missed]] = 1.0
     t = stage("padding", t)
@@ -141,9 +145,19 @@ def main(argv=None):
     frame.save(os.path.join(args.out, "frame.npz"))
     t = stage("export", t)
     timings["total"] = time.perf_counter() - t0
-    info = {"tool": "meshlab", "pymeshlab": importlib.metadata.version("pymeshlab"), "resolution": res, "front": args.front, "back": args.back,
-            "padding": args.padding, "timings_s": timings, "queries": int(len(texel_ids)),
-            "misses": int(missed.sum()), "high_faces": int(high_faces), "low_faces": int(len(low.faces))}
+    info = {
+        "tool": "meshlab",
+        "pymeshlab": importlib.metadata.version("pymeshlab"),
+        "resolution": res,
+        "front": args.front,
+        "back": args.back,
+        "padding": args.padding,
+        "timings_s": timings,
+        "queries": int(len(texel_ids)),
+        "misses": int(missed.sum()),
+        "high_faces": int(high_faces),
+        "low_faces": int(len(low.faces)),
+    }
     with open(os.path.join(args.out, "timings.json"), "w") as fh:
         json.dump(info, fh, indent=2)
     return 0

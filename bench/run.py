@@ -39,6 +39,7 @@ BENCH_DIR = Path(__file__).resolve().parent
 
 # ------------------------------------------------------------------------------------ processes
 
+
 def _cpu_jiffies():
     """(busy, total) jiffies of the whole machine from /proc/stat (None where unavailable)."""
     try:
@@ -99,14 +100,25 @@ def run_measured(cmd, log_path, timeout=None, env=None):
     # the child's own peak after exec (VmHWM); ru_maxrss also counts the pages it shared with this
     # driver between fork and exec (the driver holds the ground truth: up to 0.5 GB at 2048²)
     peak_kb = hwm if hwm else usage.ru_maxrss
-    return {"rc": proc.returncode, "wall_s": wall, "cpu_s": cpu, "peak_rss_mb": peak_kb / 1024.0,
-            "load_1min": load, "others_cpu": others, "timed_out": timed_out}
+    return {
+        "rc": proc.returncode,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "peak_rss_mb": peak_kb / 1024.0,
+        "load_1min": load,
+        "others_cpu": others,
+        "timed_out": timed_out,
+    }
 
 
 def find_blender_python(explicit=None):
     """A Python that imports bpy: ``--blender-python``, $BENCH_BPY_PYTHON, ~/.venvs/bpy, this one."""
-    candidates = [explicit, os.environ.get("BENCH_BPY_PYTHON"),
-                  str(Path.home() / ".venvs" / "bpy" / "bin" / "python"), sys.executable]
+    candidates = [
+        explicit,
+        os.environ.get("BENCH_BPY_PYTHON"),
+        str(Path.home() / ".venvs" / "bpy" / "bin" / "python"),
+        sys.executable,
+    ]
     for exe in candidates:
         if not exe or not Path(exe).exists():
             continue
@@ -118,22 +130,55 @@ def find_blender_python(explicit=None):
 
 # ------------------------------------------------------------------------------------ the tools
 
+
 def tool_command(tool, case, res, out, args):
     """The command line that bakes ``case`` at ``res`` with ``tool`` into ``out``."""
     common = ["--front", repr(case.front), "--back", repr(case.back), "--padding", str(args.padding)]
     if tool == "ours":
-        cmd = [sys.executable, "-m", "parallax.cli", "bake", str(case.high), "--low", str(case.low),
-               "--out", str(out), "--resolution", str(res), "--quiet"] + common
+        cmd = [
+            sys.executable,
+            "-m",
+            "parallax.cli",
+            "bake",
+            str(case.high),
+            "--low",
+            str(case.low),
+            "--out",
+            str(out),
+            "--resolution",
+            str(res),
+            "--quiet",
+        ] + common
         if args.supersample > 1:
             cmd += ["--supersample", str(args.supersample)]
         return cmd
     if tool == "blender":
-        return [args.blender_python, str(BENCH_DIR / "blender_bake.py"), "--high", str(case.high),
-                "--low", str(case.low), "--out", str(out), "--resolution", str(res),
-                "--diagnostics"] + common
+        return [
+            args.blender_python,
+            str(BENCH_DIR / "blender_bake.py"),
+            "--high",
+            str(case.high),
+            "--low",
+            str(case.low),
+            "--out",
+            str(out),
+            "--resolution",
+            str(res),
+            "--diagnostics",
+        ] + common
     if tool == "meshlab":
-        return [sys.executable, str(BENCH_DIR / "meshlab_peer.py"), "--high", str(case.high),
-                "--low", str(case.low), "--out", str(out), "--resolution", str(res)] + common
+        return [
+            sys.executable,
+            str(BENCH_DIR / "meshlab_peer.py"),
+            "--high",
+            str(case.high),
+            "--low",
+            str(case.low),
+            "--out",
+            str(out),
+            "--resolution",
+            str(res),
+        ] + common
     raise ValueError(tool)
 
 
@@ -162,9 +207,13 @@ def score_ours(out, truth):
     acc = evaluate.accuracy(_nearest(truth), height, normals, missed)
     acc["coverage_mismatch"] = int((~mask).sum() + (st["covered"] - mask.sum()))
     rays_s = timings.get("rays")
-    return {"stages_s": timings, "rays": st["rays"],
-            "mrays_per_s": st["rays"] / rays_s / 1e6 if rays_s else None,
-            "ray_rule": "nearest hit to the low surface", **acc}
+    return {
+        "stages_s": timings,
+        "rays": st["rays"],
+        "mrays_per_s": st["rays"] / rays_s / 1e6 if rays_s else None,
+        "ray_rule": "nearest hit to the low surface",
+        **acc,
+    }
 
 
 def _nearest(truth):
@@ -187,8 +236,7 @@ def _subset(truth, keep):
     import dataclasses
 
     fields = {f.name: getattr(truth, f.name) for f in dataclasses.fields(truth)}
-    return dataclasses.replace(truth, **{k: (v[keep] if isinstance(v, np.ndarray) else v)
-                                         for k, v in fields.items()})
+    return dataclasses.replace(truth, **{k: (v[keep] if isinstance(v, np.ndarray) else v) for k, v in fields.items()})
 
 
 def score_blender(out, truth, case, low, high):
@@ -215,8 +263,9 @@ def score_blender(out, truth, case, low, high):
     # margin-filled values: a coverage difference, not a miss; left out of the scores
     shift = np.linalg.norm(p_low - truth.P, axis=1)
     unsampled = shift > 0.1 * texel_size(low, truth.resolution)
-    missed = ~unsampled & ((lateral > 1e-5 * scale) | (along > case.front * (1 + 1e-5)) |
-                           (along < -case.back * (1 + 1e-5)))
+    missed = ~unsampled & (
+        (lateral > 1e-5 * scale) | (along > case.front * (1 + 1e-5)) | (along < -case.back * (1 + 1e-5))
+    )
     keep = ~unsampled
     acc = evaluate.accuracy(_subset(truth, keep), height[keep], normals[keep], missed[keep])
     acc["coverage_mismatch"] = int(unsampled.sum())
@@ -230,9 +279,14 @@ def score_blender(out, truth, case, low, high):
     acc["sample_shift_texels_p50"] = float(np.percentile(shift[keep], 50) / texel_size(low, truth.resolution))
     covered = int(2 * len(truth.texels))  # two selected-to-active bakes: normal, position
     ray_time = timings["bake_normal"] + timings["bake_position_high"]
-    return {"stages_s": timings, "rays": covered, "mrays_per_s": covered / ray_time / 1e6,
-            "diagnostics_s": info.get("diagnostics_s", 0.0),
-            "ray_rule": "first hit from P + front N (cage_extrusion), within front + back", **acc}
+    return {
+        "stages_s": timings,
+        "rays": covered,
+        "mrays_per_s": covered / ray_time / 1e6,
+        "diagnostics_s": info.get("diagnostics_s", 0.0),
+        "ray_rule": "first hit from P + front N (cage_extrusion), within front + back",
+        **acc,
+    }
 
 
 def score_meshlab(out, truth):
@@ -248,8 +302,13 @@ def score_meshlab(out, truth):
     normals = evaluate.decode_tangent(encoded, T, N, w)
     acc = evaluate.accuracy(truth, height, normals, missed)
     q_time = timings["closest_point"]
-    return {"stages_s": timings, "rays": info["queries"], "mrays_per_s": info["queries"] / q_time / 1e6,
-            "ray_rule": "closest point within front + back (not a ray)", **acc}
+    return {
+        "stages_s": timings,
+        "rays": info["queries"],
+        "mrays_per_s": info["queries"] / q_time / 1e6,
+        "ray_rule": "closest point within front + back (not a ray)",
+        **acc,
+    }
 
 
 def timings_only(tool, out):
@@ -257,8 +316,12 @@ def timings_only(tool, out):
     if tool == "ours":
         st = json.loads((out / "asset.json").read_text())["stats"]
         rays_s = st["timings_s"].get("rays")
-        return {"stages_s": dict(st["timings_s"]), "rays": st["rays"], "miss_rate": st["miss_rate"],
-                "mrays_per_s": st["rays"] / rays_s / 1e6 if rays_s else None}
+        return {
+            "stages_s": dict(st["timings_s"]),
+            "rays": st["rays"],
+            "miss_rate": st["miss_rate"],
+            "mrays_per_s": st["rays"] / rays_s / 1e6 if rays_s else None,
+        }
     info = json.loads((out / "timings.json").read_text())
     timings = {k: v for k, v in info["timings_s"].items() if k != "total"}
     return {"stages_s": timings, "diagnostics_s": info.get("diagnostics_s", 0.0)}
@@ -272,39 +335,78 @@ def _add_ceiling(row, case_name, res):
 
     threads = available_cpus()
     m = bench_rays.measure(case_name, res, threads, repeat=2, bake=False)
-    row["ray_ceiling"] = {k: m[k] for k in ("embree_1_cpu", "embree_n_wall", "trivial_1_cpu", "ours_1_cpu",
-                                            "ours_n_wall", "ceiling", "rays", "threads")}
+    row["ray_ceiling"] = {
+        k: m[k]
+        for k in (
+            "embree_1_cpu",
+            "embree_n_wall",
+            "trivial_1_cpu",
+            "ours_1_cpu",
+            "ours_n_wall",
+            "ceiling",
+            "rays",
+            "threads",
+        )
+    }
     row["ray_ceiling_mrays_per_s"] = m["ceiling"] / 1e6
     if row.get("mrays_per_s"):
         row["ray_fraction"] = row["mrays_per_s"] / row["ray_ceiling_mrays_per_s"]
-    print(f"  ceiling: Embree {m['embree_1_cpu'] / 1e6:.2f} Mrays/s per core x {threads} = "
-          f"{m['ceiling'] / 1e6:.2f}; ours' ray stage {row.get('mrays_per_s') or 0:.2f} = "
-          f"{row.get('ray_fraction', 0):.0%}", flush=True)
+    print(
+        f"  ceiling: Embree {m['embree_1_cpu'] / 1e6:.2f} Mrays/s per core x {threads} = "
+        f"{m['ceiling'] / 1e6:.2f}; ours' ray stage {row.get('mrays_per_s') or 0:.2f} = "
+        f"{row.get('ray_fraction', 0):.0%}",
+        flush=True,
+    )
 
 
 # ----------------------------------------------------------------------------------- reporting
+
 
 def _fmt(value, spec):
     return "-" if value is None or (isinstance(value, float) and not np.isfinite(value)) else format(value, spec)
 
 
 def print_table(rows):
-    head = ("case", "res", "tool", "wall s", "bake s", "Mrays/s", "of ceiling", "peak MB", "h err mean", "h err p99",
-            "n p50 deg", "n p99 deg", "miss %", "others cpu")
+    head = (
+        "case",
+        "res",
+        "tool",
+        "wall s",
+        "bake s",
+        "Mrays/s",
+        "of ceiling",
+        "peak MB",
+        "h err mean",
+        "h err p99",
+        "n p50 deg",
+        "n p99 deg",
+        "miss %",
+        "others cpu",
+    )
     lines = [head]
     for r in rows:
         if r.get("error"):
             lines.append((r["case"], str(r["resolution"]), r["tool"], "error: " + r["error"]) + ("",) * 10)
             continue
         frac = r.get("ray_fraction")
-        lines.append((r["case"], str(r["resolution"]), r["tool"], _fmt(r["wall_s"], ".2f"),
-                      _fmt(r.get("stages_total_s"), ".2f"), _fmt(r.get("mrays_per_s"), ".2f"),
-                      "-" if frac is None else f"{frac:.0%}",
-                      _fmt(r["peak_rss_mb"], ".0f"), _fmt(r.get("height_err_mean"), ".2e"),
-                      _fmt(r.get("height_err_p99"), ".2e"), _fmt(r.get("normal_err_deg_p50"), ".3f"),
-                      _fmt(r.get("normal_err_deg_p99"), ".3f"),
-                      _fmt(None if r.get("miss_rate") is None else 100 * r["miss_rate"], ".3f"),
-                      _fmt(r.get("others_cpu"), ".2f")))
+        lines.append(
+            (
+                r["case"],
+                str(r["resolution"]),
+                r["tool"],
+                _fmt(r["wall_s"], ".2f"),
+                _fmt(r.get("stages_total_s"), ".2f"),
+                _fmt(r.get("mrays_per_s"), ".2f"),
+                "-" if frac is None else f"{frac:.0%}",
+                _fmt(r["peak_rss_mb"], ".0f"),
+                _fmt(r.get("height_err_mean"), ".2e"),
+                _fmt(r.get("height_err_p99"), ".2e"),
+                _fmt(r.get("normal_err_deg_p50"), ".3f"),
+                _fmt(r.get("normal_err_deg_p99"), ".3f"),
+                _fmt(None if r.get("miss_rate") is None else 100 * r["miss_rate"], ".3f"),
+                _fmt(r.get("others_cpu"), ".2f"),
+            )
+        )
     widths = [max(len(str(line[i])) for line in lines) for i in range(len(head))]
     for k, line in enumerate(lines):
         print("  ".join(str(c).rjust(w) if i >= 3 else str(c).ljust(w) for i, (c, w) in enumerate(zip(line, widths))))
@@ -321,17 +423,21 @@ def print_stages(rows):
 
 def markdown_table(rows):
     """The README's speed table: one line a (case, resolution, tool)."""
-    lines = ["| case | map | tool | whole command, s | peak RSS, MB | Mrays/s | of Embree's ceiling | "
-             "height error, mean | normal error p50 / p99, deg | load |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| case | map | tool | whole command, s | peak RSS, MB | Mrays/s | of Embree's ceiling | "
+        "height error, mean | normal error p50 / p99, deg | load |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         if r.get("error"):
             continue
         frac = r.get("ray_fraction")
-        lines.append(f"| {r['case']} | {r['resolution']}² | {r['tool']} | {r['wall_s']:.2f} | {r['peak_rss_mb']:.0f} | "
-                     f"{_fmt(r.get('mrays_per_s'), '.2f')} | {'-' if frac is None else f'{frac:.0%}'} | "
-                     f"{_fmt(r.get('height_err_mean'), '.1e')} | {_fmt(r.get('normal_err_deg_p50'), '.3f')} / "
-                     f"{_fmt(r.get('normal_err_deg_p99'), '.3f')} | {r['load_1min']:.2f} |")
+        lines.append(
+            f"| {r['case']} | {r['resolution']}² | {r['tool']} | {r['wall_s']:.2f} | {r['peak_rss_mb']:.0f} | "
+            f"{_fmt(r.get('mrays_per_s'), '.2f')} | {'-' if frac is None else f'{frac:.0%}'} | "
+            f"{_fmt(r.get('height_err_mean'), '.1e')} | {_fmt(r.get('normal_err_deg_p50'), '.3f')} / "
+            f"{_fmt(r.get('normal_err_deg_p99'), '.3f')} | {r['load_1min']:.2f} |"
+        )
     return "\n".join(lines)
 
 
@@ -342,8 +448,15 @@ def speedups(rows):
     for r in rows:
         base = ours.get((r["case"], r["resolution"]))
         if r["tool"] != "ours" and base and not r.get("error"):
-            out.append((r["case"], r["resolution"], r["tool"], r["wall_s"] / base["wall_s"],
-                        max(r["load_1min"], base["load_1min"])))
+            out.append(
+                (
+                    r["case"],
+                    r["resolution"],
+                    r["tool"],
+                    r["wall_s"] / base["wall_s"],
+                    max(r["load_1min"], base["load_1min"]),
+                )
+            )
     return out
 
 
@@ -365,8 +478,11 @@ def plot(rows, path):
     fig, axes = plt.subplots(2, len(case_names), figsize=(5.5 * len(case_names), 8), squeeze=False)
     for j, name in enumerate(case_names):
         for tool in TOOLS:
-            pts = sorted((r["resolution"], r["wall_s"], r["peak_rss_mb"]) for r in good
-                         if r["case"] == name and r["tool"] == tool)
+            pts = sorted(
+                (r["resolution"], r["wall_s"], r["peak_rss_mb"])
+                for r in good
+                if r["case"] == name and r["tool"] == tool
+            )
             if not pts:
                 continue
             res, wall, mem = zip(*pts)
@@ -393,6 +509,7 @@ def plot(rows, path):
 
 # ----------------------------------------------------------------------------------------- main
 
+
 def _parse(argv):
     p = argparse.ArgumentParser(description="Bake benchmark: ours vs Blender (Cycles) vs pymeshlab.")
     p.add_argument("--cases", nargs="+", default=["sphere"], choices=cases_mod.CASE_NAMES)
@@ -407,8 +524,11 @@ def _parse(argv):
     p.add_argument("--results", default=str(cases_mod.RESULTS_DIR), help="output folder")
     p.add_argument("--keep", action="store_true", help="keep every tool's output maps")
     p.add_argument("--no-truth", action="store_true", help="time only: no ground truth, no scores")
-    p.add_argument("--no-ceiling", action="store_true",
-                   help="skip measuring Embree's ceiling for ours' rays (bench/bench_rays.py, ~10 s a case)")
+    p.add_argument(
+        "--no-ceiling",
+        action="store_true",
+        help="skip measuring Embree's ceiling for ours' rays (bench/bench_rays.py, ~10 s a case)",
+    )
     return p.parse_args(argv)
 
 
@@ -420,8 +540,11 @@ def main(argv=None):
     if "blender" in tools:
         args.blender_python = find_blender_python(args.blender_python)
         if args.blender_python is None:
-            print("blender: no Python with a working bpy found (pip install bpy==5.0.1 into a venv with "
-                  "numpy < 2 and pass --blender-python); skipping Blender", file=sys.stderr)
+            print(
+                "blender: no Python with a working bpy found (pip install bpy==5.0.1 into a venv with "
+                "numpy < 2 and pass --blender-python); skipping Blender",
+                file=sys.stderr,
+            )
             tools.remove("blender")
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     work = results / "runs" / stamp
@@ -429,23 +552,32 @@ def main(argv=None):
     plan = [(c, r) for c in args.cases for r in sorted(set(args.res))]
     if args.scale and "ours" in tools:
         plan += [(c, SCALE_RESOLUTION) for c in args.cases]
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        [str(cases_mod.REPO_ROOT)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else [])))
+    env = dict(
+        os.environ,
+        PYTHONPATH=os.pathsep.join(
+            [str(cases_mod.REPO_ROOT)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else [])
+        ),
+    )
     loaded = {}
     for case_name, res in plan:
         case = cases_mod.build_case(case_name)
         if case_name not in loaded:
             high_v, high_f = cases_mod.read_high(case.high)
-            loaded[case_name] = (cases_mod.read_obj_low(case.low),
-                                 (high_v, high_f, cases_mod.smooth_normals(high_v, high_f)))
+            loaded[case_name] = (
+                cases_mod.read_obj_low(case.low),
+                (high_v, high_f, cases_mod.smooth_normals(high_v, high_f)),
+            )
         low, high = loaded[case_name]
         t0 = time.perf_counter()
         truth = None
         if not args.no_truth:
             truth = ground_truth.texel_truth(case, res, low=low, high=high[:2], high_normals=high[2])
         truth_s = time.perf_counter() - t0
-        print(f"[{case_name} {res}] ground truth: " +
-              ("skipped" if truth is None else f"{len(truth.texels)} texels, {truth_s:.1f} s"), flush=True)
+        print(
+            f"[{case_name} {res}] ground truth: "
+            + ("skipped" if truth is None else f"{len(truth.texels)} texels, {truth_s:.1f} s"),
+            flush=True,
+        )
         run_tools = ["ours"] if res == SCALE_RESOLUTION and res not in args.res else tools
         for tool in run_tools:
             best = None
@@ -456,8 +588,15 @@ def main(argv=None):
                 out.mkdir(parents=True)
                 cmd = tool_command(tool, case, res, out, args)
                 m = run_measured(cmd, work / f"{case_name}-{res}-{tool}.log", args.timeout, env)
-                row = {"case": case_name, "resolution": res, "tool": tool, "attempt": attempt,
-                       "command": cmd, "truth_s": truth_s, **m}
+                row = {
+                    "case": case_name,
+                    "resolution": res,
+                    "tool": tool,
+                    "attempt": attempt,
+                    "command": cmd,
+                    "truth_s": truth_s,
+                    **m,
+                }
                 if m["rc"] != 0:
                     tail = (work / f"{case_name}-{res}-{tool}.log").read_text()[-400:].strip()
                     last = tail.splitlines()[-1] if tail else ""
@@ -478,9 +617,15 @@ def main(argv=None):
                         row["stages_total_s"] = float(sum(row["stages_s"].values()))
                     except Exception as exc:  # a tool's unreadable output is a result, not a crash
                         row["error"] = f"scoring failed: {type(exc).__name__}: {exc}"
-                print(f"  {tool}: " + (row["error"] if row.get("error") else
-                                       f"{row['wall_s']:.2f} s, peak {row['peak_rss_mb']:.0f} MB, "
-                                       f"load {row['load_1min']:.2f}"), flush=True)
+                print(
+                    f"  {tool}: "
+                    + (
+                        row["error"]
+                        if row.get("error")
+                        else f"{row['wall_s']:.2f} s, peak {row['peak_rss_mb']:.0f} MB, load {row['load_1min']:.2f}"
+                    ),
+                    flush=True,
+                )
                 if best is None or (not row.get("error") and (best.get("error") or row["wall_s"] < best["wall_s"])):
                     best = row
                 if not args.keep:
@@ -490,8 +635,15 @@ def main(argv=None):
             rows.append(best)
         reference = evaluate.reference_accuracy(truth) if truth is not None else {}
         if reference:
-            rows.append({"case": case_name, "resolution": res, "tool": "reference", "reference": reference,
-                         "note": "the exact ray cast + the high-poly's vertex normals, vs the analytic surface"})
+            rows.append(
+                {
+                    "case": case_name,
+                    "resolution": res,
+                    "tool": "reference",
+                    "reference": reference,
+                    "note": "the exact ray cast + the high-poly's vertex normals, vs the analytic surface",
+                }
+            )
 
     table_rows = [r for r in rows if r["tool"] != "reference"]
     print()
@@ -502,15 +654,24 @@ def main(argv=None):
     for r in rows:
         if r["tool"] == "reference":
             ref = r["reference"]
-            print(f"{r['case']} {r['resolution']} high-poly vs analytic: height mean "
-                  f"{ref['height_err_analytic_mean']:.2e} p99 {ref['height_err_analytic_p99']:.2e}; "
-                  f"vertex normals p50 {ref['normal_err_deg_p50']:.3f} p99 {ref['normal_err_deg_p99']:.3f} deg")
-    report = {"created": stamp, "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
-                                            "processor": platform.processor(), "python": platform.python_version()},
-              "args": {k: v for k, v in vars(args).items()},
-              "cases": {c: cases_mod.build_case(c).to_dict() for c in args.cases}, "rows": rows,
-              "speedups": [dict(zip(("case", "resolution", "tool", "ratio", "load_1min"), s))
-                           for s in speedups(table_rows)]}
+            print(
+                f"{r['case']} {r['resolution']} high-poly vs analytic: height mean "
+                f"{ref['height_err_analytic_mean']:.2e} p99 {ref['height_err_analytic_p99']:.2e}; "
+                f"vertex normals p50 {ref['normal_err_deg_p50']:.3f} p99 {ref['normal_err_deg_p99']:.3f} deg"
+            )
+    report = {
+        "created": stamp,
+        "machine": {
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "processor": platform.processor(),
+            "python": platform.python_version(),
+        },
+        "args": {k: v for k, v in vars(args).items()},
+        "cases": {c: cases_mod.build_case(c).to_dict() for c in args.cases},
+        "rows": rows,
+        "speedups": [dict(zip(("case", "resolution", "tool", "ratio", "load_1min"), s)) for s in speedups(table_rows)],
+    }
     (results / f"bench-{stamp}.md").write_text(markdown_table(table_rows) + "\n")
     json_path = results / f"bench-{stamp}.json"
     json_path.write_text(json.dumps(report, indent=2, default=str))

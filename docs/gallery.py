@@ -49,8 +49,11 @@ def gallery_row(name, data, res, size, angle, azimuth, folder, ctx):
     high_rel, low_rel, title = MESHES[name]
     high = os.path.join(data, high_rel)
     low = os.path.join(data, low_rel) if low_rel else None
-    m = bake(BakeConfig(high=high, low=low, out=os.path.join(folder, name), resolution=res, cone=True,
-                        quiet=True, force=True))
+    m = bake(
+        BakeConfig(
+            high=high, low=low, out=os.path.join(folder, name), resolution=res, cone=True, quiet=True, force=True
+        )
+    )
     scene = load_scene(m["_dir"])
     reference = load_high(high, scene.manifest)
     ref = render_image(scene, "high", size, angle, azimuth, ctx=ctx, high=reference.mesh)
@@ -62,23 +65,36 @@ def gallery_row(name, data, res, size, angle, azimuth, folder, ctx):
     images.append(ref.color)
     st = m["stats"]
     return np.concatenate(images, axis=1), {
-        "mesh": name, "title": title, "covered": st["coverage"], "miss_rate": st["miss_rate"],
-        "rejected": st["rejected_strays"], "fallback": st["fallback_closest"],
-        "height_scale_uv": m["parallax"]["height_scale_uv"], **{f"ssim_{k}": v for k, v in scores.items()}}
+        "mesh": name,
+        "title": title,
+        "covered": st["coverage"],
+        "miss_rate": st["miss_rate"],
+        "rejected": st["rejected_strays"],
+        "fallback": st["fallback_closest"],
+        "height_scale_uv": m["parallax"]["height_scale_uv"],
+        **{f"ssim_{k}": v for k, v in scores.items()},
+    }
 
 
 def markdown(rows, res, size, angle):
-    lines = [f"Baked at {res}², rendered at {size}² from {angle:g}° (left to right: normal mapping, parallax "
-             "occlusion mapping, cone stepping, the high-poly itself). SSIM against the high-poly render over "
-             "the covered pixels (1 = identical); written by `python docs/gallery.py`.", "",
-             "| mesh | covered texels | misses | strays rejected | SSIM normal | SSIM pom | SSIM cone |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        f"Baked at {res}², rendered at {size}² from {angle:g}° (left to right: normal mapping, parallax "
+        "occlusion mapping, cone stepping, the high-poly itself). SSIM against the high-poly render over "
+        "the covered pixels (1 = identical); written by `python docs/gallery.py`.",
+        "",
+        "| mesh | covered texels | misses | strays rejected | SSIM normal | SSIM pom | SSIM cone |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {r['title']} | {r['covered']:.1%} | {r['miss_rate']:.2%} | {r['rejected']} | "
-                     f"{r['ssim_normal']:.3f} | {r['ssim_pom']:.3f} | {r['ssim_cone']:.3f} |")
+        lines.append(
+            f"| {r['title']} | {r['covered']:.1%} | {r['miss_rate']:.2%} | {r['rejected']} | "
+            f"{r['ssim_normal']:.3f} | {r['ssim_pom']:.3f} | {r['ssim_cone']:.3f} |"
+        )
     lines.append("")
-    lines.append("A low score with a cage (spot onto its 188-vertex control mesh) is the silhouette: the cage's "
-                 "outline, which no parallax technique changes (the maps shade the interior).")
+    lines.append(
+        "A low score with a cage (spot onto its 188-vertex control mesh) is the silhouette: the cage's "
+        "outline, which no parallax technique changes (the maps shade the interior)."
+    )
     lines.append("")
     for r in rows:
         lines.append(f"![{r['title']}](docs/images/gallery_{r['mesh']}.png)")
@@ -105,12 +121,14 @@ def main(argv=None):
     try:
         with tempfile.TemporaryDirectory() as folder:
             for name in args.meshes:
-                image, row = gallery_row(name, args.data, args.res, args.size, args.angle, args.azimuth, folder,
-                                         ctx)
+                image, row = gallery_row(name, args.data, args.res, args.size, args.angle, args.azimuth, folder, ctx)
                 write_png(os.path.join(args.out, f"gallery_{name}.png"), image, bits=8)
                 rows.append(row)
-                print(f"{name:<10} ssim normal {row['ssim_normal']:.3f} pom {row['ssim_pom']:.3f} "
-                      f"cone {row['ssim_cone']:.3f}  covered {row['covered']:.1%}", flush=True)
+                print(
+                    f"{name:<10} ssim normal {row['ssim_normal']:.3f} pom {row['ssim_pom']:.3f} "
+                    f"cone {row['ssim_cone']:.3f}  covered {row['covered']:.1%}",
+                    flush=True,
+                )
     finally:
         ctx.release()
     text = markdown(rows, args.res, args.size, args.angle)

@@ -26,20 +26,35 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``batch`` subcommand."""
     import argparse
 
-    p = sub.add_parser("batch", help="bake and check a library of assets (incremental, on Dask)",
-                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
-                       description="Bake every asset of LIBRARY.toml into OUT/NAME/ as `parallax bake` would, "
-                                   "check each as `parallax check` would, on a local Dask cluster or an "
-                                   "existing one; skip assets that are up to date.")
+    p = sub.add_parser(
+        "batch",
+        help="bake and check a library of assets (incremental, on Dask)",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Bake every asset of LIBRARY.toml into OUT/NAME/ as `parallax bake` would, "
+        "check each as `parallax check` would, on a local Dask cluster or an "
+        "existing one; skip assets that are up to date.",
+    )
     p.add_argument("library", metavar="LIBRARY.toml", help="library file: [defaults] and [[asset]] entries")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder: one asset folder per entry, reports")
-    p.add_argument("--workers", type=int, help="local worker processes (default: the cores, at most one per "
-                                               "asset to bake); each bake gets cores / workers threads")
-    p.add_argument("--memory-limit", metavar="SIZE", help="memory per local worker, e.g. 4GB (default: total "
-                                                          "memory / workers); a worker over it is restarted and "
-                                                          "its asset retried once")
-    p.add_argument("--scheduler", metavar="ADDRESS", help="run on an existing Dask cluster (tcp://host:8786); "
-                                                          "its workers must see the library's and OUT's paths")
+    p.add_argument(
+        "--workers",
+        type=int,
+        help="local worker processes (default: the cores, at most one per "
+        "asset to bake); each bake gets cores / workers threads",
+    )
+    p.add_argument(
+        "--memory-limit",
+        metavar="SIZE",
+        help="memory per local worker, e.g. 4GB (default: total "
+        "memory / workers); a worker over it is restarted and "
+        "its asset retried once",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run on an existing Dask cluster (tcp://host:8786); its workers must see the library's and OUT's paths",
+    )
     p.add_argument("--threads", type=int, help="threads per bake (default: cores / workers)")
     p.add_argument("--all", dest="rebake_all", action="store_true", help="bake every asset, up to date or not")
     p.add_argument("--no-thumbnails", action="store_true", help="no renders in report.html (no OpenGL needed)")
@@ -56,8 +71,14 @@ class _Progress:
             return
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-        self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                            TimeElapsedColumn(), TextColumn("{task.fields[last]}"), transient=False)
+        self.bar = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TextColumn("{task.fields[last]}"),
+            transient=False,
+        )
         self.assets = self.bar.add_task("assets", total=total, last="")
         self.thumbs = None
         self.bar.start()
@@ -83,10 +104,17 @@ def run_batch_command(args: argparse.Namespace) -> int:
     from parallax.batch import RunOptions, load_library, run_batch
 
     library = load_library(args.library)  # every entry validated before anything runs
-    options = RunOptions(out=args.out, workers=args.workers, memory_limit=args.memory_limit,
-                         scheduler=args.scheduler, rebake_all=args.rebake_all, threads=args.threads)
+    options = RunOptions(
+        out=args.out,
+        workers=args.workers,
+        memory_limit=args.memory_limit,
+        scheduler=args.scheduler,
+        rebake_all=args.rebake_all,
+        threads=args.threads,
+    )
     if args.memory_limit is not None:
         from parallax.batch.runner import memory_bytes
+
         memory_bytes(args.memory_limit, 1)
     progress = _Progress(len(library.assets), args.quiet)
     try:
@@ -112,6 +140,8 @@ def _print_summary(run):
             print(f"CHECK FAILED {a['name']}: {', '.join(a['check']['failed'])}")
     t = totals(run["assets"])
     where = "local cluster" if run["scheduler"] == "local" else f"scheduler {run['scheduler']}"
-    print(f"{t['assets']} assets: {t['baked']} baked, {t['up-to-date']} up to date, {t['failed']} failed, "
-          f"{t['check_failed']} failed checks; {run['workers']} workers ({where}), {run['seconds']:.1f} s")
+    print(
+        f"{t['assets']} assets: {t['baked']} baked, {t['up-to-date']} up to date, {t['failed']} failed, "
+        f"{t['check_failed']} failed checks; {run['workers']} workers ({where}), {run['seconds']:.1f} s"
+    )
     print("wrote " + ", ".join(run["paths"].values()))

@@ -20,23 +20,36 @@ exit status: 0 within tolerance, 1 over tolerance, 2 could not run."""
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``check`` and ``diff`` subcommands to ``subparsers``."""
-    p = subparsers.add_parser("check", help="check baked asset folders (for CI)", epilog=EPILOG_CHECK,
-                              formatter_class=argparse.RawDescriptionHelpFormatter,
-                              description="Validate baked asset folders: manifest, hashes, formats, maps, "
-                                          "normal-map convention, coverage, padding, GLB, optional renders.")
+    p = subparsers.add_parser(
+        "check",
+        help="check baked asset folders (for CI)",
+        epilog=EPILOG_CHECK,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Validate baked asset folders: manifest, hashes, formats, maps, "
+        "normal-map convention, coverage, padding, GLB, optional renders.",
+    )
     p.add_argument("assets", nargs="+", metavar="ASSET_DIR", help="folders written by `parallax bake --out`")
     _common(p)
-    p.add_argument("--golden", metavar="DIR", help="compare headless renders with golden images in DIR "
-                   "(one subfolder per asset name); writes diff images there on failure")
-    p.add_argument("--update-golden", action="store_true", help="write the renders into --golden DIR "
-                   "instead of comparing")
+    p.add_argument(
+        "--golden",
+        metavar="DIR",
+        help="compare headless renders with golden images in DIR "
+        "(one subfolder per asset name); writes diff images there on failure",
+    )
+    p.add_argument(
+        "--update-golden", action="store_true", help="write the renders into --golden DIR instead of comparing"
+    )
     p.add_argument("--strict", action="store_true", help="treat warnings (e.g. glTF-Validator not run) as failures")
     p.set_defaults(func=run_check_command)
 
-    d = subparsers.add_parser("diff", help="compare two bakes of the same asset, map by map",
-                              epilog=EPILOG_DIFF, formatter_class=argparse.RawDescriptionHelpFormatter,
-                              description="Compare NEW against OLD: max/mean abs differences of every map and "
-                                          "percentiles of the normal angle difference, with tolerances.")
+    d = subparsers.add_parser(
+        "diff",
+        help="compare two bakes of the same asset, map by map",
+        epilog=EPILOG_DIFF,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Compare NEW against OLD: max/mean abs differences of every map and "
+        "percentiles of the normal angle difference, with tolerances.",
+    )
     d.add_argument("old", metavar="OLD_DIR")
     d.add_argument("new", metavar="NEW_DIR")
     _common(d)
@@ -44,10 +57,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _common(p):
-    p.add_argument("--config", metavar="FILE", help="TOML file of thresholds (default: [tool.parallax.*] "
-                   "of the nearest pyproject.toml)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
-                   help="override one threshold (repeatable), e.g. --set min_coverage=0.5")
+    p.add_argument(
+        "--config",
+        metavar="FILE",
+        help="TOML file of thresholds (default: [tool.parallax.*] of the nearest pyproject.toml)",
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="override one threshold (repeatable), e.g. --set min_coverage=0.5",
+    )
     p.add_argument("--json", metavar="FILE", help="write the report as JSON ('-' = stdout, replaces the table)")
     p.add_argument("--junit", metavar="FILE", help="write the report as JUnit XML ('-' = stdout)")
     p.add_argument("-q", "--quiet", action="store_true", help="no table, only the exit status and files")
@@ -56,6 +78,7 @@ def _common(p):
 
 def _emit(reports, args, tool, config, source):
     from pipeline.check.report import print_table, write_json, write_junit
+
     to_stdout = "-" in (args.json, args.junit)
     if not args.quiet and not to_stdout:
         print_table(reports, title=tool, verbose=args.verbose)

@@ -26,8 +26,8 @@ from pipeline import __version__
 from pipeline.errors import UserError
 
 COMMAND_MODULES = (
-    "parallax.bake_commands",   # bake, demo
-    "parallax.view_commands",   # view, render, compare
+    "parallax.bake_commands",  # bake, demo
+    "parallax.view_commands",  # view, render, compare
     "parallax.check_commands",  # check, diff
     "parallax.export_commands",  # export
     "parallax.batch_commands",  # batch
@@ -47,11 +47,12 @@ class Interrupted(KeyboardInterrupt):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="parallax",
-        description="Bake parallax-mapping assets from high-poly meshes, view and check them.")
+        prog="parallax", description="Bake parallax-mapping assets from high-poly meshes, view and check them."
+    )
     parser.add_argument("--version", action="version", version=f"parallax {__version__}")
-    parser.add_argument("--debug", action="store_true",
-                        help="show the Python traceback of an unexpected error (anywhere on the line)")
+    parser.add_argument(
+        "--debug", action="store_true", help="show the Python traceback of an unexpected error (anywhere on the line)"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         try:
@@ -107,8 +108,7 @@ def _report_unexpected(exc, debug):
     text = " ".join(str(exc).split()) or "(no message)"
     if len(text) > 300:
         text = text[:300] + " ..."
-    print(f"error: unexpected {type(exc).__name__}: {text} (rerun with --debug for the traceback)",
-          file=sys.stderr)
+    print(f"error: unexpected {type(exc).__name__}: {text} (rerun with --debug for the traceback)", file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -131,21 +131,30 @@ def main(argv: list[str] | None = None) -> int:
         return exc.exit_code
     except KeyboardInterrupt as exc:
         signum = exc.signum if isinstance(exc, Interrupted) else signal.SIGINT
-        print(f"interrupted by {_signal_name(signum)}: stopped; outputs are replaced whole, so any earlier "
-              "output is kept", file=sys.stderr)
+        print(
+            f"interrupted by {_signal_name(signum)}: stopped; outputs are replaced whole, so any earlier "
+            "output is kept",
+            file=sys.stderr,
+        )
         return 128 + int(signum)
     except MemoryError as exc:
         if debug:
             traceback.print_exception(exc, file=sys.stderr)
-        print("error: out of memory: the input (a mesh, an image or --resolution) is too large for this "
-              "machine; use a smaller --resolution or --size, or a smaller file", file=sys.stderr)
+        print(
+            "error: out of memory: the input (a mesh, an image or --resolution) is too large for this "
+            "machine; use a smaller --resolution or --size, or a smaller file",
+            file=sys.stderr,
+        )
         return 2
     except ImportError as exc:  # a dependency missing from this environment
         if debug:
             traceback.print_exception(exc, file=sys.stderr)
         missing = getattr(exc, "name", None) or "a package"
-        print(f"error: missing dependency: {' '.join(str(exc).split())} (install {missing} into this "
-              "environment, e.g. pip install -e '.[viewer]'; rerun with --debug for the traceback)", file=sys.stderr)
+        print(
+            f"error: missing dependency: {' '.join(str(exc).split())} (install {missing} into this "
+            "environment, e.g. pip install -e '.[viewer]'; rerun with --debug for the traceback)",
+            file=sys.stderr,
+        )
         return 2
     except BrokenPipeError:  # `parallax ... | head`: the reader left; say nothing more (exit as SIGPIPE would)
         try:  # the interpreter's final flush of stdout must not fail again (Python docs, signal module)

@@ -9,10 +9,13 @@ from pipeline.export.registry import ENGINE_NAMES
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``export`` parser to ``sub``."""
-    p = sub.add_parser("export", help="export an asset for Godot, Unity, Unreal, Bevy, three.js or Blender",
-                       description="Write what an engine loads directly (materials, converted scales, maps in "
-                                   "its conventions, scripts), check every file written, and print a table. "
-                                   "--engine all writes OUT/<engine>/ for each. Conversions: docs/ENGINES.md.")
+    p = sub.add_parser(
+        "export",
+        help="export an asset for Godot, Unity, Unreal, Bevy, three.js or Blender",
+        description="Write what an engine loads directly (materials, converted scales, maps in "
+        "its conventions, scripts), check every file written, and print a table. "
+        "--engine all writes OUT/<engine>/ for each. Conversions: docs/ENGINES.md.",
+    )
     p.add_argument("asset", help="baked asset folder (asset.json)")
     p.add_argument("--engine", required=True, choices=ENGINE_NAMES + ("all",), help="target engine, or all")
     p.add_argument("--out", required=True, help="output folder")

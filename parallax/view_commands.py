@@ -25,77 +25,110 @@ if TYPE_CHECKING:
     from viewer.offscreen import RenderResult
     from viewer.scene import Scene
 
-SOURCE_EPILOG = ("SOURCE: a baked asset folder (asset.json), or a .glb / .gltf file on its own (ours, even after "
-                 "glTF tools, keeps its depth in the normal texture's alpha and renders every technique; any other "
-                 "GLB with a normal map falls back to normal mapping for the parallax techniques, with a warning). "
-                 "Without SOURCE, a texture set on the "
-                 "6-vertex plane: --albedo A --normal N and --depth D (white = deep) or --height H "
-                 "(white = high); FILE:r|g|b|a picks one channel, e.g. --normal pack.png --height pack.png:a. "
-                 "Maps of different sizes: a warning, and the depth map is resampled to the normal map's size.")
+SOURCE_EPILOG = (
+    "SOURCE: a baked asset folder (asset.json), or a .glb / .gltf file on its own (ours, even after "
+    "glTF tools, keeps its depth in the normal texture's alpha and renders every technique; any other "
+    "GLB with a normal map falls back to normal mapping for the parallax techniques, with a warning). "
+    "Without SOURCE, a texture set on the "
+    "6-vertex plane: --albedo A --normal N and --depth D (white = deep) or --height H "
+    "(white = high); FILE:r|g|b|a picks one channel, e.g. --normal pack.png --height pack.png:a. "
+    "Maps of different sizes: a warning, and the depth map is resampled to the normal map's size."
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``view``, ``render`` and ``compare`` parsers to ``sub``."""
-    view = sub.add_parser("view", help="interactive window: every technique, debug views, screenshots",
-                          description="Open a window (moderngl-window) showing SOURCE with a parallax "
-                                      "technique; keys 1-9 and 0 switch technique, S / F / O / B toggle "
-                                      "shadows, LOD fade, depth offset and the probe sphere, F1 lists every key.",
-                          epilog=SOURCE_EPILOG)
+    view = sub.add_parser(
+        "view",
+        help="interactive window: every technique, debug views, screenshots",
+        description="Open a window (moderngl-window) showing SOURCE with a parallax "
+        "technique; keys 1-9 and 0 switch technique, S / F / O / B toggle "
+        "shadows, LOD fade, depth offset and the probe sphere, F1 lists every key.",
+        epilog=SOURCE_EPILOG,
+    )
     _source_arguments(view)
     view.add_argument("--technique", default="pom", choices=TECHNIQUE_NAMES, help="start technique (default pom)")
     view.add_argument("--size", default="1100x800", help="window size WxH (default 1100x800)")
     _high_argument(view, "H toggles between the technique and the high-poly mesh itself")
-    view.add_argument("--window", default="pyglet", choices=WINDOWS,
-                      help="moderngl-window backend: pyglet (default), glfw, sdl2, pyside2, pyqt5, tk "
-                           "(for no display, use render or compare)")
+    view.add_argument(
+        "--window",
+        default="pyglet",
+        choices=WINDOWS,
+        help="moderngl-window backend: pyglet (default), glfw, sdl2, pyside2, pyqt5, tk "
+        "(for no display, use render or compare)",
+    )
     _settings_arguments(view)
     view.set_defaults(func=run_view)
 
-    render = sub.add_parser("render", help="one headless image (EGL; no display needed)",
-                            description="Render SOURCE with one technique from an orbit camera at ANGLE "
-                                        "degrees from the surface normal, looking at its centre, with a fixed "
-                                        "light; headless through EGL.", epilog=SOURCE_EPILOG)
+    render = sub.add_parser(
+        "render",
+        help="one headless image (EGL; no display needed)",
+        description="Render SOURCE with one technique from an orbit camera at ANGLE "
+        "degrees from the surface normal, looking at its centre, with a fixed "
+        "light; headless through EGL.",
+        epilog=SOURCE_EPILOG,
+    )
     _source_arguments(render)
-    render.add_argument("--technique", default="pom", choices=TECHNIQUE_NAMES + (HIGH.name,),
-                        help="default pom; 'high' draws the --high mesh itself")
+    render.add_argument(
+        "--technique",
+        default="pom",
+        choices=TECHNIQUE_NAMES + (HIGH.name,),
+        help="default pom; 'high' draws the --high mesh itself",
+    )
     _high_argument(render, "drawn by --technique high")
     render.add_argument("--size", type=int, default=512, help="image width = height in pixels (default 512)")
-    render.add_argument("--angle", type=float, default=45.0,
-                        help="camera polar angle from the surface normal, degrees (default 45)")
-    render.add_argument("--azimuth", type=float, default=0.0,
-                        help="camera azimuth about the normal, degrees; 0 = from the texture's bottom edge")
+    render.add_argument(
+        "--angle", type=float, default=45.0, help="camera polar angle from the surface normal, degrees (default 45)"
+    )
+    render.add_argument(
+        "--azimuth",
+        type=float,
+        default=0.0,
+        help="camera azimuth about the normal, degrees; 0 = from the texture's bottom edge",
+    )
     render.add_argument("--out", required=True, help="output PNG (8-bit sRGB)")
     _settings_arguments(render)
     render.set_defaults(func=run_render)
 
-    comp = sub.add_parser("compare", help="every technique vs the displaced reference: grid, table, plot",
-                          description="Render every technique at several view angles plus the displaced "
-                                      "reference; write DIR/compare.png (labelled grid), DIR/compare.json "
-                                      "(SSIM, MAE, depth samples per pixel, frame time) and "
-                                      "DIR/error_vs_cost.png, and print the table. A row may be a variant: "
-                                      "TECHNIQUE+shadows, +lod-fade, +depth-offset (e.g. --techniques "
-                                      "all,pom+shadows,cone+shadows); --shadows etc. turn a toggle on for "
-                                      "every row.", epilog=SOURCE_EPILOG)
+    comp = sub.add_parser(
+        "compare",
+        help="every technique vs the displaced reference: grid, table, plot",
+        description="Render every technique at several view angles plus the displaced "
+        "reference; write DIR/compare.png (labelled grid), DIR/compare.json "
+        "(SSIM, MAE, depth samples per pixel, frame time) and "
+        "DIR/error_vs_cost.png, and print the table. A row may be a variant: "
+        "TECHNIQUE+shadows, +lod-fade, +depth-offset (e.g. --techniques "
+        "all,pom+shadows,cone+shadows); --shadows etc. turn a toggle on for "
+        "every row.",
+        epilog=SOURCE_EPILOG,
+    )
     _source_arguments(comp)
     comp.add_argument("--out", required=True, help="output folder")
     comp.add_argument("--angles", default="0,30,60,75", help="polar angles in degrees (default 0,30,60,75)")
     comp.add_argument("--azimuth", type=float, default=0.0, help="camera azimuth, degrees (default 0)")
     comp.add_argument("--size", type=int, default=256, help="image side in pixels (default 256)")
-    comp.add_argument("--techniques", default="all",
-                      help="comma-separated names or variants NAME+TOGGLE (toggles: shadows, lod-fade, "
-                           "depth-offset); 'all' = every technique (default all)")
+    comp.add_argument(
+        "--techniques",
+        default="all",
+        help="comma-separated names or variants NAME+TOGGLE (toggles: shadows, lod-fade, "
+        "depth-offset); 'all' = every technique (default all)",
+    )
     comp.add_argument("--frames", type=int, default=3, help="timed frames per image (0 = no timing; default 3)")
     comp.add_argument("--grid", type=int, default=512, help="quads per side of the displaced plane (default 512)")
     comp.add_argument("--quiet", action="store_true", help="no table on stdout")
-    _high_argument(comp, "the reference instead of displaced (default: the asset's stored reference mesh, "
-                         "else displaced)")
+    _high_argument(
+        comp, "the reference instead of displaced (default: the asset's stored reference mesh, else displaced)"
+    )
     _settings_arguments(comp, debug=False)
     comp.set_defaults(func=run_compare)
 
 
 def _high_argument(p, what):
-    p.add_argument("--high", metavar="HIGH",
-                   help=f"the high-poly mesh the asset was baked from (checked against the manifest's sha256): {what}")
+    p.add_argument(
+        "--high",
+        metavar="HIGH",
+        help=f"the high-poly mesh the asset was baked from (checked against the manifest's sha256): {what}",
+    )
 
 
 def load_high_arg(args: argparse.Namespace, scene: Scene) -> HighReference | None:
@@ -114,12 +147,19 @@ def _source_arguments(p):
     grey = p.add_mutually_exclusive_group()
     grey.add_argument("--depth", help="depth map, white = deep")
     grey.add_argument("--height", help="height map, white = high (used as 1 - height)")
-    p.add_argument("--normal-y", choices=("gl", "dx"),
-                   help="normal map green: gl = +Y up (default for texture sets), dx = flipped; "
-                        "for an asset the manifest's value unless given")
-    p.add_argument("--tiles", type=int, default=1,
-                   help="texture set only: repeats of the texture per side of the plane (default 1); "
-                        "more shows it smaller, at higher mip levels (the LOD fade's case)")
+    p.add_argument(
+        "--normal-y",
+        choices=("gl", "dx"),
+        help="normal map green: gl = +Y up (default for texture sets), dx = flipped; "
+        "for an asset the manifest's value unless given",
+    )
+    p.add_argument(
+        "--tiles",
+        type=int,
+        default=1,
+        help="texture set only: repeats of the texture per side of the plane (default 1); "
+        "more shows it smaller, at higher mip levels (the LOD fade's case)",
+    )
 
 
 def _settings_arguments(p, debug=True):
@@ -137,8 +177,14 @@ def _settings_arguments(p, debug=True):
             p.add_argument(flag, dest=f.name, action="store_const", const=kind == "on", default=default, help=text)
         else:
             value_type = type(default) if default is not None else _optional_type(f)
-            p.add_argument(flag, dest=f.name, type=None if meta.get("choices") else value_type, default=default,
-                           choices=meta.get("choices"), help=text)
+            p.add_argument(
+                flag,
+                dest=f.name,
+                type=None if meta.get("choices") else value_type,
+                default=default,
+                choices=meta.get("choices"),
+                help=text,
+            )
 
 
 def _optional_type(f):
@@ -155,8 +201,16 @@ def scene_from_args(args: argparse.Namespace) -> Scene:
     """The Scene that SOURCE / the texture-set flags name."""
     from viewer.scene import load_scene
 
-    return load_scene(args.source, albedo=args.albedo, normal=args.normal, depth=args.depth, height=args.height,
-                      normal_y=args.normal_y, height_scale=args.height_scale, tiles=args.tiles)
+    return load_scene(
+        args.source,
+        albedo=args.albedo,
+        normal=args.normal,
+        depth=args.depth,
+        height=args.height,
+        normal_y=args.normal_y,
+        height_scale=args.height_scale,
+        tiles=args.tiles,
+    )
 
 
 class _PrintedWarnings:
@@ -173,9 +227,16 @@ class _PrintedWarnings:
         return self._catch.__exit__(*exc)
 
 
-def render_image(scene: Scene, technique: str, size: int, angle: float, azimuth: float = 0.0,
-                 settings: RenderSettings | None = None, ctx: moderngl.Context | None = None,
-                 high: SurfaceMesh | None = None) -> RenderResult:
+def render_image(
+    scene: Scene,
+    technique: str,
+    size: int,
+    angle: float,
+    azimuth: float = 0.0,
+    settings: RenderSettings | None = None,
+    ctx: moderngl.Context | None = None,
+    high: SurfaceMesh | None = None,
+) -> RenderResult:
     """One headless frame with the guards of ``parallax render``.
 
     ``high`` (a SurfaceMesh) is the mesh the technique ``high`` draws.
@@ -210,15 +271,23 @@ def render_image(scene: Scene, technique: str, size: int, angle: float, azimuth:
         raise UserError(f"the surface is not in view at angle {angle:g}, azimuth {azimuth:g}")
     covered = result.color[result.coverage]
     if float(covered.max()) < 1.0 / 255.0:
-        raise UserError("the rendered surface is black: check the maps (albedo all black? light behind "
-                        "the surface: --light-angle < 90?)")
+        raise UserError(
+            "the rendered surface is black: check the maps (albedo all black? light behind "
+            "the surface: --light-angle < 90?)"
+        )
     return result
 
 
 WINDOWS = ("pyglet", "glfw", "sdl2", "pyside2", "pyqt5", "tk")
 # the package each window backend imports, for the install hint
-WINDOW_PACKAGES = {"pyglet": "pyglet", "glfw": "glfw", "sdl2": "pysdl2", "pyside2": "PySide2",
-                   "pyqt5": "PyQt5", "tk": "pyopengltk"}
+WINDOW_PACKAGES = {
+    "pyglet": "pyglet",
+    "glfw": "glfw",
+    "sdl2": "pysdl2",
+    "pyside2": "PySide2",
+    "pyqt5": "PyQt5",
+    "tk": "pyopengltk",
+}
 POLAR_RANGE = "0 <= angle < 90 (degrees from the surface normal; --azimuth turns the view around it)"
 MAX_GRID = 2048
 
@@ -248,8 +317,10 @@ def check_output_file(path: str, flag: str = "--out") -> None:
     if not str(path).strip():
         raise UserError(f"{flag} is empty: give the PNG file to write, e.g. {flag} render.png")
     if os.path.isdir(path):
-        raise UserError(f"{flag} is a folder: give the PNG file to write inside it, e.g. {flag} "
-                        f"{os.path.join(path, 'render.png')}", path)
+        raise UserError(
+            f"{flag} is a folder: give the PNG file to write inside it, e.g. {flag} {os.path.join(path, 'render.png')}",
+            path,
+        )
     folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
         raise UserError("output folder does not exist", folder)
@@ -286,16 +357,32 @@ def run_render(args: argparse.Namespace) -> int:
         high = load_high_arg(args, scene)
         if args.technique == HIGH.name and high is None:
             raise UserError("--technique high draws the high-poly mesh: pass --high HIGH")
-        result = render_image(scene, args.technique, args.size, args.angle, args.azimuth, settings,
-                              high=high.mesh if high is not None else None)
+        result = render_image(
+            scene,
+            args.technique,
+            args.size,
+            args.angle,
+            args.azimuth,
+            settings,
+            high=high.mesh if high is not None else None,
+        )
         folder = os.path.dirname(os.path.abspath(args.out))
         if not os.path.isdir(folder):
             raise UserError("output folder does not exist", folder)
         write_png(args.out, result.color, bits=8)
-    toggles = "".join(f"+{name}" for name, on in (("shadows", settings.shadows), ("lod-fade", settings.lod_fade),
-                                                   ("depth-offset", settings.depth_offset)) if on)
-    print(f"wrote {args.out}: {args.technique}{toggles}, {args.size}x{args.size}, {args.angle:g} deg, "
-          f"{result.coverage.mean() * 100:.0f} % covered, {result.mean_samples:.1f} depth samples/px")
+    toggles = "".join(
+        f"+{name}"
+        for name, on in (
+            ("shadows", settings.shadows),
+            ("lod-fade", settings.lod_fade),
+            ("depth-offset", settings.depth_offset),
+        )
+        if on
+    )
+    print(
+        f"wrote {args.out}: {args.technique}{toggles}, {args.size}x{args.size}, {args.angle:g} deg, "
+        f"{result.coverage.mean() * 100:.0f} % covered, {result.mean_samples:.1f} depth samples/px"
+    )
     return 0
 
 
@@ -325,9 +412,19 @@ def run_compare(args: argparse.Namespace) -> int:
     with _PrintedWarnings():
         scene = scene_from_args(args)
         settings = settings_from_args(args)
-        doc = compare(scene, args.out, angles=angles, size=args.size, techniques=technique_names(args.techniques),
-                      settings=settings, azimuth=args.azimuth, frames=args.frames, quiet=args.quiet,
-                      displaced_grid=args.grid, high=args.high)
+        doc = compare(
+            scene,
+            args.out,
+            angles=angles,
+            size=args.size,
+            techniques=technique_names(args.techniques),
+            settings=settings,
+            azimuth=args.azimuth,
+            frames=args.frames,
+            quiet=args.quiet,
+            displaced_grid=args.grid,
+            high=args.high,
+        )
     print(f"wrote {doc['files']['grid']}, {doc['files']['table']}, {doc['files']['plot']}")
     return 0
 
@@ -346,8 +443,9 @@ def run_view(args: argparse.Namespace) -> int:
         scene = scene_from_args(args)
         settings = settings_from_args(args)
         high = load_high_arg(args, scene)
-    return run_viewer(scene, args.technique, settings, size=(w, h), window=args.window,
-                      high=high.mesh if high is not None else None)
+    return run_viewer(
+        scene, args.technique, settings, size=(w, h), window=args.window, high=high.mesh if high is not None else None
+    )
 
 
 def check_display(window: str) -> None:
@@ -359,15 +457,21 @@ def check_display(window: str) -> None:
     package = WINDOW_PACKAGES.get(window, window)
     module = {"pysdl2": "sdl2", "PySide2": "PySide2", "PyQt5": "PyQt5"}.get(package, package)
     if importlib.util.find_spec(module) is None:
-        raise UserError(f"--window {window}: its toolkit is not installed: pip install {package} "
-                        "(or use --window pyglet, the default)")
+        raise UserError(
+            f"--window {window}: its toolkit is not installed: pip install {package} "
+            "(or use --window pyglet, the default)"
+        )
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise UserError("no display: DISPLAY (and WAYLAND_DISPLAY) are not set, so no window can open; run it "
-                        "on a desktop session, or without one use `parallax render` or `parallax compare`")
+        raise UserError(
+            "no display: DISPLAY (and WAYLAND_DISPLAY) are not set, so no window can open; run it "
+            "on a desktop session, or without one use `parallax render` or `parallax compare`"
+        )
     display = os.environ.get("DISPLAY", "")
     if sys.platform.startswith("linux") and display and not os.environ.get("WAYLAND_DISPLAY"):
         number = display.rpartition(":")[2].split(".")[0]
         host = display.rpartition(":")[0]
         if not host and number.isdigit() and not os.path.exists(f"/tmp/.X11-unix/X{number}"):
-            raise UserError(f"cannot connect to the X display DISPLAY={display!r}: no X server listens there; "
-                            "set DISPLAY to a running display (e.g. :0), or use `parallax render` / `parallax compare`")
+            raise UserError(
+                f"cannot connect to the X display DISPLAY={display!r}: no X server listens there; "
+                "set DISPLAY to a running display (e.g. :0), or use `parallax render` / `parallax compare`"
+            )

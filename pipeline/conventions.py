@@ -9,7 +9,7 @@ SCHEMA_VERSION = 1
 CONVENTIONS = {
     "uv_origin": "bottom-left (OpenGL): v grows upwards; glTF files store 1 - v",
     "image_rows": "row 0 is the top of the image (v = 1); texel (r, c) centre at "
-                  "u = (c + 0.5) / W, v = 1 - (r + 0.5) / H",
+    "u = (c + 0.5) / W, v = 1 - (r + 0.5) / H",
     "height": "signed distance along the low-poly's smooth normal, object units, + outward",
     "depth": "depth = (height_max - height) / (height_max - height_min); white (1) = deep",
     "normal_space": "tangent (MikkTSpace frame)",

@@ -98,10 +98,15 @@ def golden(tmp_path):
         ssim = structural_similarity(reference, image, channel_axis=2, data_range=1.0)
         if ssim < tolerance:
             diff_path = tmp_path / f"diff_{path.name}"
-            write_png(diff_path, np.concatenate([reference, image, np.clip(4.0 * np.abs(reference - image), 0, 1)],
-                                                axis=1), bits=8)
-            pytest.fail(f"{name}: SSIM {ssim:.4f} < {tolerance} against {path}; "
-                        f"golden | render | 4x diff written to {diff_path}")
+            write_png(
+                diff_path,
+                np.concatenate([reference, image, np.clip(4.0 * np.abs(reference - image), 0, 1)], axis=1),
+                bits=8,
+            )
+            pytest.fail(
+                f"{name}: SSIM {ssim:.4f} < {tolerance} against {path}; "
+                f"golden | render | 4x diff written to {diff_path}"
+            )
         return ssim
 
     return check

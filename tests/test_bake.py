@@ -90,8 +90,15 @@ def test_outputs_formats_and_glb(plane_bake):
 
     m = plane_bake
     d = m["_dir"]
-    expect = {"normal.png": (3, 16), "normal_derived.png": (3, 16), "depth.png": (1, 16),
-              "height.exr": (1, 32), "normal_depth.png": (4, 16), "mask.png": (1, 8), "misses.png": (1, 8)}
+    expect = {
+        "normal.png": (3, 16),
+        "normal_derived.png": (3, 16),
+        "depth.png": (1, 16),
+        "height.exr": (1, 32),
+        "normal_depth.png": (4, 16),
+        "mask.png": (1, 8),
+        "misses.png": (1, 8),
+    }
     for name, (ch, bits) in expect.items():
         info = image_info(os.path.join(d, name))
         assert (info.width, info.height, info.channels, info.bits) == (256, 256, ch, bits), name
@@ -111,7 +118,16 @@ def test_outputs_formats_and_glb(plane_bake):
     assert len(tm.vertices) == len(prim.positions)
     for key in ("uv_origin", "depth", "tangent_w", "normal_y", "color_space", "image_rows"):
         assert key in m["conventions"]
-    assert set(m["stats"]["timings_s"]) >= {"load", "unwrap", "tangents", "raster", "rays", "shading", "padding", "export"}
+    assert set(m["stats"]["timings_s"]) >= {
+        "load",
+        "unwrap",
+        "tangents",
+        "raster",
+        "rays",
+        "shading",
+        "padding",
+        "export",
+    }
 
 
 def bumped_radius(u):
@@ -124,8 +140,9 @@ def bumped_normal(x):
     u = x / r
     s = np.sin(8 * u)
     c = np.cos(8 * u)
-    grad_u = 0.4 * np.stack([c[..., 0] * s[..., 1] * s[..., 2], s[..., 0] * c[..., 1] * s[..., 2],
-                             s[..., 0] * s[..., 1] * c[..., 2]], -1)
+    grad_u = 0.4 * np.stack(
+        [c[..., 0] * s[..., 1] * s[..., 2], s[..., 0] * c[..., 1] * s[..., 2], s[..., 0] * s[..., 1] * c[..., 2]], -1
+    )
     tangential = grad_u - (grad_u * u).sum(-1, keepdims=True) * u
     n = u - tangential / r
     return n / np.linalg.norm(n, axis=-1, keepdims=True)
@@ -175,8 +192,9 @@ def test_bake_is_deterministic(tmp_path, scaled_cube):
 
 def test_real_bumpy_cube_onto_cube(tmp_path, scaled_cube):
     low = scaled_cube
-    m = bake(BakeConfig(high=str(mesh_file("bumpy-cube.obj")), low=low, out=str(tmp_path / "a"),
-                        resolution=256, quiet=True))
+    m = bake(
+        BakeConfig(high=str(mesh_file("bumpy-cube.obj")), low=low, out=str(tmp_path / "a"), resolution=256, quiet=True)
+    )
     st = m["stats"]
     assert m["inputs"]["low"]["uv_source"] == "file"
     # cross layout: 6 faces of (1/4)^2 each = 37.5 % of the texture
@@ -187,9 +205,15 @@ def test_real_bumpy_cube_onto_cube(tmp_path, scaled_cube):
 
 
 def test_real_spot_onto_control_mesh(tmp_path):
-    m = bake(BakeConfig(high=str(mesh_file("spot/spot_triangulated.obj")),
-                        low=str(mesh_file("spot/spot_control_mesh.obj")), out=str(tmp_path / "a"),
-                        resolution=256, quiet=True))
+    m = bake(
+        BakeConfig(
+            high=str(mesh_file("spot/spot_triangulated.obj")),
+            low=str(mesh_file("spot/spot_control_mesh.obj")),
+            out=str(tmp_path / "a"),
+            resolution=256,
+            quiet=True,
+        )
+    )
     st = m["stats"]
     # Spot's UVs reach u = -0.052: outside the texture, so auto re-unwraps and says why
     assert m["inputs"]["low"]["uv_source"] == "xatlas"
@@ -246,8 +270,11 @@ def test_real_teapot_unwrap_path(tmp_path):
 
 
 def test_decimate_path(tmp_path):
-    m = bake(BakeConfig(high=str(mesh_file("bumpy-cube.obj")), target_faces=500, out=str(tmp_path / "a"),
-                        resolution=128, quiet=True))
+    m = bake(
+        BakeConfig(
+            high=str(mesh_file("bumpy-cube.obj")), target_faces=500, out=str(tmp_path / "a"), resolution=128, quiet=True
+        )
+    )
     assert m["inputs"]["low"]["source"] == "decimated"
     assert 400 <= m["inputs"]["low"]["faces"] <= 520
     assert m["stats"]["miss_rate"] < 0.01
@@ -255,13 +282,26 @@ def test_decimate_path(tmp_path):
 
 # ---- CLI ---------------------------------------------------------------------------------------
 
+
 def test_cli_bake_end_to_end(tmp_path, capsys, scaled_cube):
     import trimesh
 
     low = scaled_cube
     out = tmp_path / "cli"
-    rc = main(["bake", str(mesh_file("bumpy-cube.obj")), "--low", low, "--out", str(out),
-               "--resolution", "128", "--normal-y", "dx"])
+    rc = main(
+        [
+            "bake",
+            str(mesh_file("bumpy-cube.obj")),
+            "--low",
+            low,
+            "--out",
+            str(out),
+            "--resolution",
+            "128",
+            "--normal-y",
+            "dx",
+        ]
+    )
     assert rc == 0
     text = capsys.readouterr().out
     assert "bumpy-cube.glb" in text and "coverage" in text
@@ -318,13 +358,21 @@ def test_bad_inputs_fail_cleanly(tmp_path, capsys, scaled_cube):
 
     c = load_mesh(cube)
     far = write_obj(tmp_path / "far.obj", c.positions + 100.0, c.faces, uvs=c.uvs)
-    line = _bad(tmp_path, capsys, ["bake", bumpy, "--low", far, "--front", "1", "--back", "1",
-                                   "--resolution", "64"], "every ray missed")
+    line = _bad(
+        tmp_path,
+        capsys,
+        ["bake", bumpy, "--low", far, "--front", "1", "--back", "1", "--resolution", "64"],
+        "every ray missed",
+    )
     assert "far.obj" in line
     # --unwrap keep with UVs outside [0, 1]
     spot = str(mesh_file("spot/spot_control_mesh.obj"))
-    _bad(tmp_path, capsys, ["bake", str(mesh_file("spot/spot_triangulated.obj")), "--low", spot,
-                            "--unwrap", "keep"], "leave [0, 1]")
+    _bad(
+        tmp_path,
+        capsys,
+        ["bake", str(mesh_file("spot/spot_triangulated.obj")), "--low", spot, "--unwrap", "keep"],
+        "leave [0, 1]",
+    )
     # absurd resolution
     _bad(tmp_path, capsys, ["bake", bumpy, "--low", cube, "--resolution", "100000"], "resolution")
     _bad(tmp_path, capsys, ["bake", bumpy, "--low", cube, "--resolution", "0"], "resolution")
@@ -337,7 +385,7 @@ def test_partial_misses_reported(tmp_path):
     quad = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)
     low = write_obj(tmp_path / "q.obj", quad, [[0, 1, 2], [0, 2, 3]], uvs=(quad[:, :2] + 1) / 2)
     m = bake(BakeConfig(high=high, low=low, out=str(tmp_path / "a"), resolution=64, quiet=True))
-    assert m["stats"]["miss_rate"] == pytest.approx(1 - 0.8 ** 2, abs=0.03)
+    assert m["stats"]["miss_rate"] == pytest.approx(1 - 0.8**2, abs=0.03)
     misses = read_image(os.path.join(m["_dir"], "misses.png"))[:, :, 0]
     assert misses[0, 0] == 1.0 and misses[32, 32] == 0.0
 
@@ -349,8 +397,23 @@ def test_cone_map_in_asset(tmp_path, scaled_cube):
 
     low = scaled_cube
     out = tmp_path / "cone"
-    assert main(["bake", str(mesh_file("bumpy-cube.obj")), "--low", low, "--out", str(out),
-                 "--resolution", "64", "--cone", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "bake",
+                str(mesh_file("bumpy-cube.obj")),
+                "--low",
+                low,
+                "--out",
+                str(out),
+                "--resolution",
+                "64",
+                "--cone",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     m = __import__("json").load(open(out / "asset.json"))
     assert m["files"]["cone"]["path"] == "cone.png" and m["cone"]["file"] == "cone.png"
     info = image_info(out / "cone.png")

@@ -120,8 +120,11 @@ def test_spot_on_its_control_mesh_misses_under_one_percent(tmp_path):
     m = bake(BakeConfig(high=str(high), low=str(low), out=str(tmp_path / "a"), resolution=256, quiet=True))
     st = m["stats"]
     assert st["ray_miss_rate"] > 0.01 and st["miss_rate"] <= 0.01 and st["fallback_closest"] > 0
-    off = bake(BakeConfig(high=str(high), low=str(low), out=str(tmp_path / "b"), resolution=256, quiet=True,
-                          miss_fallback="none"))
+    off = bake(
+        BakeConfig(
+            high=str(high), low=str(low), out=str(tmp_path / "b"), resolution=256, quiet=True, miss_fallback="none"
+        )
+    )
     assert off["stats"]["fallback_closest"] == 0 and off["stats"]["miss_rate"] == pytest.approx(st["ray_miss_rate"])
 
 
@@ -154,8 +157,7 @@ def test_flat_shaded_soup_warns_and_smooth_welds(teapot_low, capsys):
     w = codes(m)["flat_shaded_low"]
     assert w["values"]["flat_faces"] > 0.99 and w["values"]["split_vertices"] == 1.0
     assert "--low-normals smooth" in w["message"] and "warning: " in capsys.readouterr().out
-    s = bake(BakeConfig(high=high, low=low, out=str(tmp / "smooth"), resolution=128, low_normals="smooth",
-                        quiet=True))
+    s = bake(BakeConfig(high=high, low=low, out=str(tmp / "smooth"), resolution=128, low_normals="smooth", quiet=True))
     assert "flat_shaded_low" not in codes(s)
     from pipeline.asset.gltf import read_glb
 
@@ -165,16 +167,26 @@ def test_flat_shaded_soup_warns_and_smooth_welds(teapot_low, capsys):
     group = group.reshape(-1)
     # copies of one position share one normal (welded before smoothing)
     spread = np.zeros(group.max() + 1)
-    np.maximum.at(spread, group, np.linalg.norm(glb.normals - glb.normals[np.unique(group, return_index=True)[1]][group],
-                                                axis=1))
+    np.maximum.at(
+        spread, group, np.linalg.norm(glb.normals - glb.normals[np.unique(group, return_index=True)[1]][group], axis=1)
+    )
     assert spread.max() < 1e-4
     # a flat plane split per face is no problem: its face normals are its smooth normals
     quad = tmp / "quad_soup.obj"
-    quad.write_text("".join(f"v {x:g} {y:g} 0\nvt {(x + 1) / 2:g} {(y + 1) / 2:g}\n" for x, y, _ in QUAD[[0, 1, 2, 0, 2, 3]])
-                    + "vn 0 0 1\nf 1/1/1 2/2/1 3/3/1\nf 4/4/1 5/5/1 6/6/1\n")
+    quad.write_text(
+        "".join(f"v {x:g} {y:g} 0\nvt {(x + 1) / 2:g} {(y + 1) / 2:g}\n" for x, y, _ in QUAD[[0, 1, 2, 0, 2, 3]])
+        + "vn 0 0 1\nf 1/1/1 2/2/1 3/3/1\nf 4/4/1 5/5/1 6/6/1\n"
+    )
     pos_w, faces_w = grid_mesh(21, lambda x, y: 0.02 * x * y)
-    plane = bake(BakeConfig(high=write_obj(tmp / "wave.obj", pos_w, faces_w), low=str(quad), out=str(tmp / "plane"),
-                            resolution=32, quiet=True))
+    plane = bake(
+        BakeConfig(
+            high=write_obj(tmp / "wave.obj", pos_w, faces_w),
+            low=str(quad),
+            out=str(tmp / "plane"),
+            resolution=32,
+            quiet=True,
+        )
+    )
     assert plane["inputs"]["low"]["normals_source"] == "file" and "flat_shaded_low" not in codes(plane)
 
 
@@ -188,8 +200,11 @@ def test_meshes_in_different_frames_warn(teapot_low):
     assert w["bounds_mismatch"]["values"]["offset"][0] == pytest.approx(3.4, abs=0.01)
     assert w["bounds_mismatch"]["values"]["scale"] == pytest.approx(1.0, abs=0.02)
     assert "high_miss_rate" in w and w["high_miss_rate"]["values"]["ray_miss_rate"] > 0.05
-    ok = bake(BakeConfig(high=high, low=write_obj(tmp / "same.obj", pos, faces), out=str(tmp / "same"),
-                         resolution=128, quiet=True))
+    ok = bake(
+        BakeConfig(
+            high=high, low=write_obj(tmp / "same.obj", pos, faces), out=str(tmp / "same"), resolution=128, quiet=True
+        )
+    )
     assert not {"bounds_mismatch", "high_miss_rate"} & set(codes(ok))
 
 
@@ -200,8 +215,23 @@ def test_reference_mesh_in_asset(tmp_path):
     from pipeline.asset.gltf import read_glb
 
     out = tmp_path / "a"
-    assert main(["bake", str(mesh_file("spot/spot_triangulated.obj")), "--out", str(out), "--resolution", "64",
-                 "--reference", "--reference-faces", "2000", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "bake",
+                str(mesh_file("spot/spot_triangulated.obj")),
+                "--out",
+                str(out),
+                "--resolution",
+                "64",
+                "--reference",
+                "--reference-faces",
+                "2000",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     m = json.load(open(out / "asset.json"))
     entry = m["files"]["reference"]
     assert entry["path"] == "reference.glb" and entry["sha256"] == file_sha256(out / "reference.glb")
@@ -210,14 +240,24 @@ def test_reference_mesh_in_asset(tmp_path):
     assert len(prim.faces) == entry["faces"]
     assert m["config"]["reference"] and m["config"]["reference_faces"] == 2000
     plain = tmp_path / "b"
-    assert main(["bake", str(mesh_file("spot/spot_triangulated.obj")), "--out", str(plain), "--resolution", "64",
-                 "--quiet"]) == 0
+    assert (
+        main(
+            ["bake", str(mesh_file("spot/spot_triangulated.obj")), "--out", str(plain), "--resolution", "64", "--quiet"]
+        )
+        == 0
+    )
     assert "reference" not in json.load(open(plain / "asset.json"))["files"]
 
 
-@pytest.mark.parametrize("changes, words", [
-    ({"uv_quality": "great"}, "uv_quality"), ({"miss_fallback": "nearest"}, "miss_fallback"),
-    ({"reference_faces": 10}, "reference_faces"), ({"max_chart_area": 1.5}, "max_chart_area")])
+@pytest.mark.parametrize(
+    "changes, words",
+    [
+        ({"uv_quality": "great"}, "uv_quality"),
+        ({"miss_fallback": "nearest"}, "miss_fallback"),
+        ({"reference_faces": 10}, "reference_faces"),
+        ({"max_chart_area": 1.5}, "max_chart_area"),
+    ],
+)
 def test_new_options_are_validated(changes, words, tmp_path):
     with pytest.raises(UserError, match=words):
         BakeConfig(high="h.obj", out=str(tmp_path / "o"), **changes)
@@ -229,16 +269,33 @@ def test_fallback_and_rejection_do_not_depend_on_tiles_or_threads(tmp_path, monk
     16-row tiles on one thread as with the defaults."""
     from pipeline.asset.files import file_sha256
 
-    cases = {"spot": (mesh_file("spot/spot_triangulated.obj"), ["--low", str(mesh_file("spot/spot_control_mesh.obj"))]),
-             "teapot": (mesh_file("teapot.obj"), ["--uv-quality", "best"])}
+    cases = {
+        "spot": (mesh_file("spot/spot_triangulated.obj"), ["--low", str(mesh_file("spot/spot_control_mesh.obj"))]),
+        "teapot": (mesh_file("teapot.obj"), ["--uv-quality", "best"]),
+    }
     for name, (high, extra) in cases.items():
         hashes = []
         for threads, tile in ((None, 512), ("1", 16)):
             if threads:
                 monkeypatch.setenv("PARALLAX_THREADS", threads)
             out = tmp_path / f"{name}{tile}"
-            assert main(["bake", str(high), *extra, "--out", str(out), "--resolution", "256", "--tile", str(tile),
-                         "--quiet"]) == 0
+            assert (
+                main(
+                    [
+                        "bake",
+                        str(high),
+                        *extra,
+                        "--out",
+                        str(out),
+                        "--resolution",
+                        "256",
+                        "--tile",
+                        str(tile),
+                        "--quiet",
+                    ]
+                )
+                == 0
+            )
             m = json.load(open(out / "asset.json"))
             hashes.append({k: file_sha256(out / v["path"]) for k, v in m["files"].items() if k != "mesh"})
             st = m["stats"]
@@ -258,6 +315,9 @@ def test_mixed_winding_turns_the_facing_test_off(tmp_path, scaled_cube):
     m = bake(BakeConfig(high=flipped, low=scaled_cube, out=str(tmp_path / "a"), resolution=64, quiet=True))
     assert m["stats"]["high_winding"] == "mixed" and "mixed_winding" in codes(m)
     assert m["stats"]["backfacing_samples"] == 0 and m["stats"]["miss_rate"] < 0.01
-    ok = bake(BakeConfig(high=str(mesh_file("bumpy-cube.obj")), low=scaled_cube, out=str(tmp_path / "b"),
-                         resolution=64, quiet=True))
+    ok = bake(
+        BakeConfig(
+            high=str(mesh_file("bumpy-cube.obj")), low=scaled_cube, out=str(tmp_path / "b"), resolution=64, quiet=True
+        )
+    )
     assert ok["stats"]["high_winding"] == "outward" and "mixed_winding" not in codes(ok)

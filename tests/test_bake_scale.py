@@ -43,11 +43,11 @@ def test_tiles_and_threads_do_not_show_in_the_maps(tmp_path, monkeypatch, supers
     monkeypatch.setattr(sampling, "POST_ROWS", 7)
     monkeypatch.setattr(rays, "available_cpus", lambda: 1)
     tiled = bake(BakeConfig(out=str(tmp_path / "tiled"), tile=16, **cfg))
-    monkeypatch.setattr(atlas, "SAMPLES_PER_TILE", 96 * 5 * supersample ** 2)
+    monkeypatch.setattr(atlas, "SAMPLES_PER_TILE", 96 * 5 * supersample**2)
     banded = bake(BakeConfig(out=str(tmp_path / "banded"), tile=16, **cfg))
     assert whole["stats"]["covered"] > 0.3 * 96 * 96
     assert _digests(whole) == _digests(tiled) == _digests(banded)
-    assert whole["stats"]["rays"] == tiled["stats"]["rays"] == 2 * whole["stats"]["covered"] * supersample ** 2
+    assert whole["stats"]["rays"] == tiled["stats"]["rays"] == 2 * whole["stats"]["covered"] * supersample**2
 
 
 def _ripple(x, y):
@@ -73,8 +73,18 @@ def test_supersampling_approximates_the_texel_average(tmp_path):
     truth = _box_average(_ripple, res)
     err = {}
     for n in (1, 2, 4):
-        m = bake(BakeConfig(high=high, low=low, out=str(tmp_path / f"ss{n}"), resolution=res, supersample=n,
-                            front=0.1, back=0.1, quiet=True))
+        m = bake(
+            BakeConfig(
+                high=high,
+                low=low,
+                out=str(tmp_path / f"ss{n}"),
+                resolution=res,
+                supersample=n,
+                front=0.1,
+                back=0.1,
+                quiet=True,
+            )
+        )
         assert m["stats"]["samples_per_texel"] == n * n and m["stats"]["rays"] == 2 * res * res * n * n
         h = read_image(os.path.join(m["_dir"], "height.exr"))[:, :, 0]
         err[n] = float(np.abs(h - truth).mean())
@@ -113,8 +123,11 @@ def test_cage_straightens_rays_that_skewed_normals_bend(tmp_path):
     expect = _wave(x, y) * n_z
     errs = {}
     for name, extra in (("plain", {}), ("cage", {"cage": cage})):
-        m = bake(BakeConfig(high=high, low=low, out=str(tmp_path / name), resolution=res, front=0.2,
-                            back=0.1, quiet=True, **extra))
+        m = bake(
+            BakeConfig(
+                high=high, low=low, out=str(tmp_path / name), resolution=res, front=0.2, back=0.1, quiet=True, **extra
+            )
+        )
         assert m["stats"]["miss_rate"] == 0.0
         h = read_image(os.path.join(m["_dir"], "height.exr"))[:, :, 0]
         errs[name] = float(np.abs(h - expect).max())
@@ -140,8 +153,24 @@ def test_cage_must_match_the_low_poly(tmp_path, capsys):
 
 def test_quiet_bake_prints_nothing_and_times_every_stage(tmp_path, capsys, scaled_cube):
     out = tmp_path / "q"
-    assert main(["bake", str(mesh_file("bumpy-cube.obj")), "--low", scaled_cube, "--out", str(out),
-                 "--resolution", "64", "--tile", "16", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "bake",
+                str(mesh_file("bumpy-cube.obj")),
+                "--low",
+                scaled_cube,
+                "--out",
+                str(out),
+                "--resolution",
+                "64",
+                "--tile",
+                "16",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     captured = capsys.readouterr()
     assert captured.out == "" and captured.err == ""
     m = __import__("json").load(open(out / "asset.json"))
@@ -186,11 +215,22 @@ def test_fast_mesh_readers_match_trimesh(tmp_path):
     from pipeline.bake import meshio
     from pipeline.bake.samples import write_ply
 
-    files = [mesh_file("bumpy-cube.obj"), mesh_file("cube.obj"), mesh_file("spot/spot_triangulated.obj"),
-             mesh_file("teapot.obj")]
+    files = [
+        mesh_file("bumpy-cube.obj"),
+        mesh_file("cube.obj"),
+        mesh_file("spot/spot_triangulated.obj"),
+        mesh_file("teapot.obj"),
+    ]
     pos, faces = grid_mesh(30, _wave)
-    files.append(write_obj(tmp_path / "vtn.obj", pos, faces, uvs=pos[:, :2] * 0.5 + 0.5,
-                           normals=np.tile([0.0, 0.0, 1.0], (len(pos), 1))))
+    files.append(
+        write_obj(
+            tmp_path / "vtn.obj",
+            pos,
+            faces,
+            uvs=pos[:, :2] * 0.5 + 0.5,
+            normals=np.tile([0.0, 0.0, 1.0], (len(pos), 1)),
+        )
+    )
     write_ply(tmp_path / "grid.ply", pos, faces)
     files.append(tmp_path / "grid.ply")
     for path in files:

@@ -39,7 +39,12 @@ def _plane(path, amp, freq):
 def _library(folder):
     quad = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)
     write_obj(folder / "meshes" / "quad.obj", quad, [[0, 1, 2], [0, 2, 3]], uvs=(quad[:, :2] + 1) / 2)
-    lines = ["[defaults]", "resolution = 64", "padding = 4", "", ]
+    lines = [
+        "[defaults]",
+        "resolution = 64",
+        "padding = 4",
+        "",
+    ]
     for name, (amp, freq) in PLANES.items():
         _plane(folder / "meshes" / f"{name}.obj", amp, freq)
         lines += ["[[asset]]", f'name = "{name}"', f'high = "meshes/{name}.obj"', 'low = "meshes/quad.obj"', ""]
@@ -49,8 +54,15 @@ def _library(folder):
     v = np.asarray(ball.vertices)
     bumped = v * (1.0 + 0.04 * np.sin(6 * v[:, :1]) * np.sin(6 * v[:, 1:2]))
     write_obj(folder / "meshes" / "ball.obj", bumped, ball.faces)
-    lines += ["[[asset]]", 'name = "ball"', 'high = "meshes/ball.obj"', "target_faces = 200", "resolution = 96",
-              "max_chart_area = 0.0", ""]
+    lines += [
+        "[[asset]]",
+        'name = "ball"',
+        'high = "meshes/ball.obj"',
+        "target_faces = 200",
+        "resolution = 96",
+        "max_chart_area = 0.0",
+        "",
+    ]
     (folder / "meshes" / "broken.obj").write_text("v 0 0 0\nv 1 0 nan\nv 0 1 0\nf 1 2 3\n")
     lines += ["[[asset]]", 'name = "broken"', 'high = "meshes/broken.obj"', ""]
     path = folder / "library.toml"
@@ -226,15 +238,27 @@ def test_thumbnails_are_renders_of_the_assets(runs):
 # --------------------------------------------------------------------------------------------
 
 BAD = {
-    "duplicate": ('[[asset]]\nname = "a"\nhigh = "m.obj"\n[[asset]]\nname = "A"\nhigh = "m.obj"\n', "[[asset]] 2 ('A'): duplicate name"),
+    "duplicate": (
+        '[[asset]]\nname = "a"\nhigh = "m.obj"\n[[asset]]\nname = "A"\nhigh = "m.obj"\n',
+        "[[asset]] 2 ('A'): duplicate name",
+    ),
     "slash": ('[[asset]]\nname = "x/y"\nhigh = "m.obj"\n', ": name must be a plain file name"),
     "dotdot": ('[[asset]]\nname = ".."\nhigh = "m.obj"\n', ": name must not start with '.'"),
     "absolute": ('[[asset]]\nname = "/tmp/x"\nhigh = "m.obj"\n', ": name must be a plain file name"),
     "unknown": ('[[asset]]\nname = "a"\nhigh = "m.obj"\nresolutoin = 64\n', "('a'): unknown option 'resolutoin'"),
-    "unknown_default": ('[defaults]\ncolor = 1\n[[asset]]\nname = "a"\nhigh = "m.obj"\n', "[defaults]: unknown option 'color'"),
+    "unknown_default": (
+        '[defaults]\ncolor = 1\n[[asset]]\nname = "a"\nhigh = "m.obj"\n',
+        "[defaults]: unknown option 'color'",
+    ),
     "type": ('[[asset]]\nname = "a"\nhigh = "m.obj"\nresolution = "64"\n', "resolution must be an integer"),
-    "range": ('[defaults]\nresolution = 8\n[[asset]]\nname = "a"\nhigh = "m.obj"\n', "('first'): resolution 8 is out of range"),
-    "both": ('[[asset]]\nname = "a"\nhigh = "m.obj"\nlow = "l.obj"\ntarget_faces = 9\n', "give low or target_faces, not both"),
+    "range": (
+        '[defaults]\nresolution = 8\n[[asset]]\nname = "a"\nhigh = "m.obj"\n',
+        "('first'): resolution 8 is out of range",
+    ),
+    "both": (
+        '[[asset]]\nname = "a"\nhigh = "m.obj"\nlow = "l.obj"\ntarget_faces = 9\n',
+        "give low or target_faces, not both",
+    ),
     "cage": ('[[asset]]\nname = "a"\nhigh = "m.obj"\ncage = "c.obj"\n', "cage needs low"),
     "no_high": ('[[asset]]\nname = "a"\n', "('a'): needs high"),
     "toml": ('[[asset]]\nname = "a\nhigh = "m.obj"\n', "not valid TOML"),
@@ -258,9 +282,13 @@ def test_bad_library_is_refused_before_baking(tmp_path, capsys, case):
 
 
 def test_library_resolves_paths_defaults_and_overrides(tmp_path):
-    doc = {"defaults": {"resolution": 256, "target_faces": 500, "front": 1},
-           "asset": [{"name": "a", "high": "m/a.obj"},
-                     {"name": "b", "high": "/abs/b.obj", "low": "low.obj", "resolution": 128}]}
+    doc = {
+        "defaults": {"resolution": 256, "target_faces": 500, "front": 1},
+        "asset": [
+            {"name": "a", "high": "m/a.obj"},
+            {"name": "b", "high": "/abs/b.obj", "low": "low.obj", "resolution": 128},
+        ],
+    }
     lib = parse_library(doc, tmp_path / "lib.toml")
     a, b = lib.assets
     assert a.high == str(tmp_path / "m" / "a.obj") and b.high == "/abs/b.obj"
@@ -278,8 +306,16 @@ def test_key_follows_content_options_and_versions(tmp_path):
     two = tmp_path / "two.obj"
     write_obj(one, [[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
     shutil.copy(one, two)
-    lib = parse_library({"asset": [{"name": "a", "high": str(one)}, {"name": "b", "high": str(two)},
-                                   {"name": "c", "high": str(one), "padding": 3}]}, tmp_path / "l.toml")
+    lib = parse_library(
+        {
+            "asset": [
+                {"name": "a", "high": str(one)},
+                {"name": "b", "high": str(two)},
+                {"name": "c", "high": str(one), "padding": 3},
+            ]
+        },
+        tmp_path / "l.toml",
+    )
     hashes = incremental.hash_files([str(one), str(two)])
     keys = [incremental.asset_key(e, hashes, versions={"numpy": "1"}) for e in lib.assets]
     assert keys[0]["inputs"] == keys[1]["inputs"]  # same bytes, other path: same inputs
@@ -305,6 +341,7 @@ def test_name_rules():
 # report.html in a headless browser
 # --------------------------------------------------------------------------------------------
 
+
 def _chromium():
     for name in ("chromium", "chromium-browser", "google-chrome"):
         path = shutil.which(name)
@@ -314,10 +351,24 @@ def _chromium():
 
 
 def _dump_dom(page, profile, fragment=""):
-    proc = subprocess.run([_chromium(), "--headless=new", "--no-sandbox", "--use-angle=swiftshader",
-                           "--enable-unsafe-swiftshader", "--allow-file-access-from-files", "--enable-logging=stderr",
-                           "--v=0", f"--user-data-dir={profile}", "--dump-dom", page.as_uri() + fragment],
-                          capture_output=True, text=True, timeout=90)
+    proc = subprocess.run(
+        [
+            _chromium(),
+            "--headless=new",
+            "--no-sandbox",
+            "--use-angle=swiftshader",
+            "--enable-unsafe-swiftshader",
+            "--allow-file-access-from-files",
+            "--enable-logging=stderr",
+            "--v=0",
+            f"--user-data-dir={profile}",
+            "--dump-dom",
+            page.as_uri() + fragment,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=90,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     console = [line for line in proc.stderr.splitlines() if ":CONSOLE" in line]
     return proc.stdout, console
@@ -353,15 +404,23 @@ def test_existing_scheduler_and_thread_cap(tmp_path, monkeypatch):
     quad = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)
     write_obj(tmp_path / "quad.obj", quad, [[0, 1, 2], [0, 2, 3]], uvs=(quad[:, :2] + 1) / 2)
     library = tmp_path / "lib.toml"
-    library.write_text('[defaults]\nresolution = 32\nlow = "quad.obj"\n'
-                       + "".join(f'[[asset]]\nname = "{n}"\nhigh = "{n}.obj"\n' for n in list(PLANES)[:2]))
+    library.write_text(
+        '[defaults]\nresolution = 32\nlow = "quad.obj"\n'
+        + "".join(f'[[asset]]\nname = "{n}"\nhigh = "{n}.obj"\n' for n in list(PLANES)[:2])
+    )
     out = tmp_path / "out"
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
-                      scheduler_kwargs={"dashboard_address": ":0"}) as cluster:
+    with LocalCluster(
+        n_workers=1,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=None,
+        scheduler_kwargs={"dashboard_address": ":0"},
+    ) as cluster:
         address = cluster.scheduler_address
         assert main(["batch", str(library), "--out", str(out), "--workers", "2", "--scheduler", address]) == 2
-        assert main(["batch", str(library), "--out", str(out), "--scheduler", address, "--quiet",
-                     "--no-thumbnails"]) == 0
+        assert (
+            main(["batch", str(library), "--out", str(out), "--scheduler", address, "--quiet", "--no-thumbnails"]) == 0
+        )
     doc, assets = _doc(out)
     assert doc["scheduler"] == address and doc["workers"] == 1 and doc["engine"] == "dask"
     assert [a["status"] for a in doc["assets"]] == ["baked", "baked"]

@@ -75,8 +75,9 @@ def test_intersect_bump_oblique_rays_land_on_the_surface():
 
 
 def test_cast_first_hit_is_exact_on_a_plane():
-    verts = np.array([[-1.0, -1.0, 0.3], [3.0, -1.0, 0.3], [-1.0, 3.0, 0.3], [-1.0, -1.0, 0.7],
-                      [3.0, -1.0, 0.7], [-1.0, 3.0, 0.7]])
+    verts = np.array(
+        [[-1.0, -1.0, 0.3], [3.0, -1.0, 0.3], [-1.0, 3.0, 0.3], [-1.0, -1.0, 0.7], [3.0, -1.0, 0.7], [-1.0, 3.0, 0.7]]
+    )
     faces = np.array([[0, 1, 2], [3, 4, 5]])
     rng = np.random.default_rng(5)
     origins = np.column_stack([rng.uniform(0, 0.5, 100), rng.uniform(0, 0.5, 100), np.full(100, 1.0)])
@@ -142,7 +143,7 @@ def test_sphere_case_files_are_deterministic_and_consistent(tmp_path):
     e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
     area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
     t, _, _ = texels.rasterize(uv, 512)
-    assert abs(len(t) / 512 ** 2 - area) < 0.01
+    assert abs(len(t) / 512**2 - area) < 0.01
     # ground truth at the texels: every ray hits, mesh vs analytic within the sagitta of level 6
     truth = ground_truth.texel_truth(case, 64)
     assert truth.hit.all()

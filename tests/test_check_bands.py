@@ -20,8 +20,18 @@ def baked_512(tmp_path_factory):
     from pipeline.bake.config import BakeConfig
 
     root = tmp_path_factory.mktemp("baked-512")
-    bake(BakeConfig(high=str(mesh_file("bumpy-cube.obj")), low=scaled_cube_obj(root), out=str(root / "asset"),
-                    resolution=512, padding=8, front=2.5, back=0.5, quiet=True))
+    bake(
+        BakeConfig(
+            high=str(mesh_file("bumpy-cube.obj")),
+            low=scaled_cube_obj(root),
+            out=str(root / "asset"),
+            resolution=512,
+            padding=8,
+            front=2.5,
+            back=0.5,
+            quiet=True,
+        )
+    )
     return root / "asset"
 
 

@@ -36,15 +36,34 @@ from pipeline.asset.images import read_image, write_exr, write_png
 
 # --- the good asset -----------------------------------------------------------------------------
 
+
 def test_good_asset_passes_every_check(baked, tmp_path):
     code, doc = run(baked, tmp_path)
     assert code == 0
     statuses = {r["label"]: r["status"] for r in rows(doc)}
     names = {r["name"] for r in rows(doc)}
-    assert names >= {"manifest", "files", "formats", "decode", "finite", "height_range", "depth", "pack",
-                     "normal_unit", "normal_z", "normal_green", "coverage", "misses", "padding",
-                     "glb_structure", "gltf_validator", "glb_tangents", "glb_uvs",
-                     "glb_tangents_regenerated", "glb_material"}
+    assert names >= {
+        "manifest",
+        "files",
+        "formats",
+        "decode",
+        "finite",
+        "height_range",
+        "depth",
+        "pack",
+        "normal_unit",
+        "normal_z",
+        "normal_green",
+        "coverage",
+        "misses",
+        "padding",
+        "glb_structure",
+        "gltf_validator",
+        "glb_tangents",
+        "glb_uvs",
+        "glb_tangents_regenerated",
+        "glb_material",
+    }
     not_pass = {k: v for k, v in statuses.items() if v != "pass"}
     if validator_available():
         assert not_pass == {}
@@ -59,7 +78,7 @@ def test_good_asset_passes_every_check(baked, tmp_path):
     # derived from height.exr on the flat tangent plane: the UV-gradient model
     assert green["normal_derived.png"]["best"] == "uv" and green["normal_derived.png"]["corr_y_uv"] > 0.85
     depth = next(r for r in rows(doc) if r["name"] == "depth")
-    assert depth["value"] <= 0.5 / 65535 + 1e-7              # only 16-bit rounding
+    assert depth["value"] <= 0.5 / 65535 + 1e-7  # only 16-bit rounding
 
 
 def test_table_output_names_every_check(baked, capsys):
@@ -72,13 +91,17 @@ def test_table_output_names_every_check(baked, capsys):
 
 # --- manifest -----------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("edit, words", [
-    (lambda m: "{not json", "does not parse"),
-    (lambda m: {**m, "version": 99}, "version 99"),
-    (lambda m: {**m, "schema": "other-tool"}, "schema is 'other-tool'"),
-    (lambda m: {k: v for k, v in m.items() if k != "padding"}, "padding"),
-    (lambda m: {**m, "conventions": {**m["conventions"], "normal_y": "up"}}, "normal_y"),
-])
+
+@pytest.mark.parametrize(
+    "edit, words",
+    [
+        (lambda m: "{not json", "does not parse"),
+        (lambda m: {**m, "version": 99}, "version 99"),
+        (lambda m: {**m, "schema": "other-tool"}, "schema is 'other-tool'"),
+        (lambda m: {k: v for k, v in m.items() if k != "padding"}, "padding"),
+        (lambda m: {**m, "conventions": {**m["conventions"], "normal_y": "up"}}, "normal_y"),
+    ],
+)
 def test_bad_manifest_fails_and_skips_the_rest(asset, tmp_path, edit, words):
     new = edit(manifest(asset))
     (asset / "asset.json").write_text(new if isinstance(new, str) else json.dumps(new))
@@ -96,10 +119,11 @@ def test_missing_folder_cannot_run(tmp_path, capsys):
 
 # --- files: hashes, sizes, presence -----------------------------------------------------------
 
+
 def test_edited_file_fails_on_its_hash(asset, tmp_path):
     height = read_image(asset / "height.exr")
     height[64, 64, 0] += 1e-3
-    write_exr(asset / "height.exr", height)          # a valid EXR, edited after the bake
+    write_exr(asset / "height.exr", height)  # a valid EXR, edited after the bake
     code, doc = run(asset, tmp_path)
     assert code == 1
     failed = by_status(doc, "fail")
@@ -121,7 +145,7 @@ def test_missing_file_fails(asset, tmp_path):
 def test_truncated_png_fails_to_decode(asset, tmp_path):
     raw = (asset / "depth.png").read_bytes()
     (asset / "depth.png").write_bytes(raw[: len(raw) // 2])
-    rehash(asset, "depth")                            # so only the decode can catch it
+    rehash(asset, "depth")  # so only the decode can catch it
     code, doc = run(asset, tmp_path)
     assert code == 1
     failed = by_status(doc, "fail")
@@ -133,10 +157,10 @@ def test_truncated_png_fails_to_decode(asset, tmp_path):
 
 def test_wrong_resolution_fails(asset, tmp_path):
     normal = read_image(asset / "normal.png")
-    write_png(asset / "normal.png", normal[::2, ::2], 16)   # 64 x 64
+    write_png(asset / "normal.png", normal[::2, ::2], 16)  # 64 x 64
     rehash(asset, "normal")
     data = manifest(asset)
-    data["files"]["normal"].update(width=64, height=64)      # even with a consistent entry
+    data["files"]["normal"].update(width=64, height=64)  # even with a consistent entry
     save_manifest(asset, data)
     code, doc = run(asset, tmp_path)
     assert code == 1
@@ -154,13 +178,19 @@ def test_wrong_bit_depth_fails(asset, tmp_path):
     failed = by_status(doc, "fail")
     assert "8-bit, expected 16-bit" in failed["formats[depth.png]"]
 
+
 # --- confinement: nothing outside the asset folder is read -------------------------------------
+
 
 @pytest.mark.parametrize("kind", ["absolute", "parent", "symlink", "etc-passwd"])
 def test_map_path_leaving_the_folder_is_refused(asset, tmp_path, capsys, kind):
     copy = outside_copy(asset, tmp_path, "normal.png")
-    rel = {"absolute": str(copy), "parent": "../outside/normal.png", "symlink": "normal-link.png",
-           "etc-passwd": "/etc/passwd"}[kind]
+    rel = {
+        "absolute": str(copy),
+        "parent": "../outside/normal.png",
+        "symlink": "normal-link.png",
+        "etc-passwd": "/etc/passwd",
+    }[kind]
     if kind == "symlink":
         (asset / rel).symlink_to(copy)
     point_file(asset, "normal", rel)
@@ -171,8 +201,8 @@ def test_map_path_leaving_the_folder_is_refused(asset, tmp_path, capsys, kind):
     assert msg.startswith(rel) and "files.normal.path" in msg and "leaves the asset folder" in msg
     assert not by_status(doc, "error")
     about = [r for r in rows(doc) if r["file"] == rel and r["name"] != "files"]
-    assert about and all(r["status"] == "skip" for r in about)       # never decoded or compared
-    assert "root:" not in json.dumps(doc)                             # no byte of /etc/passwd echoed
+    assert about and all(r["status"] == "skip" for r in about)  # never decoded or compared
+    assert "root:" not in json.dumps(doc)  # no byte of /etc/passwd echoed
     capsys.readouterr()
     # the viewer refuses it as well: one line naming the key, exit 2
     assert main(["render", str(asset), "--out", str(tmp_path / "r.png"), "--size", "32"]) == 2
@@ -187,16 +217,18 @@ def test_map_path_leaving_the_folder_is_refused(asset, tmp_path, capsys, kind):
 
 def test_mesh_outside_the_folder_is_never_given_to_the_validator(asset, tmp_path, monkeypatch):
     import pipeline.check.validator as validator
+
     given = []
 
     def spy(path, node, package, timeout=120):
         given.append(Path(path))
         return {"version": "spy", "issues": {"messages": []}}
+
     # a validator that is "installed", so only confinement can stop it running
     monkeypatch.setattr(validator, "find_gltf_validator", lambda: ("node", "gltf-validator"))
     monkeypatch.setattr(validator, "run_gltf_validator", spy)
     name = manifest(asset)["mesh"]
-    code, doc = run(asset, tmp_path)                                 # control: the spy sees the folder's GLB
+    code, doc = run(asset, tmp_path)  # control: the spy sees the folder's GLB
     assert code == 0 and given == [(asset / name).resolve()]
     given.clear()
     copy = outside_copy(asset, tmp_path, name)
@@ -211,13 +243,19 @@ def test_mesh_outside_the_folder_is_never_given_to_the_validator(asset, tmp_path
 def test_gltf_uri_leaving_its_folder_is_refused(asset, tmp_path):
     from pipeline.asset.gltf import read_glb
     from pipeline.errors import UserError
+
     data = glb_path(asset).read_bytes()
     jlen = struct.unpack_from("<I", data, 12)[0]
-    doc = json.loads(data[20:20 + jlen])
-    blob = data[28 + jlen:]
+    doc = json.loads(data[20 : 20 + jlen])
+    blob = data[28 + jlen :]
     import base64
-    doc["buffers"] = [{"byteLength": len(blob), "uri": "data:application/octet-stream;base64,"
-                       + base64.b64encode(blob).decode("ascii")}]
+
+    doc["buffers"] = [
+        {
+            "byteLength": len(blob),
+            "uri": "data:application/octet-stream;base64," + base64.b64encode(blob).decode("ascii"),
+        }
+    ]
     copy = outside_copy(asset, tmp_path, "normal.png")
     for image in doc["images"]:
         image.pop("bufferView", None)
@@ -227,7 +265,7 @@ def test_gltf_uri_leaving_its_folder_is_refused(asset, tmp_path):
     (inner / "m.gltf").write_text(json.dumps(doc))
     with pytest.raises(UserError, match=r"images\[0\]\.uri '\.\./outside/normal\.png' leaves the asset folder"):
         read_glb(inner / "m.gltf")
-    shutil.copy(copy, inner / "normal.png")                          # the same file inside: read
+    shutil.copy(copy, inner / "normal.png")  # the same file inside: read
     for image in doc["images"]:
         image["uri"] = "normal.png"
     (inner / "m.gltf").write_text(json.dumps(doc))
@@ -235,6 +273,7 @@ def test_gltf_uri_leaving_its_folder_is_refused(asset, tmp_path):
 
 
 # --- reports and configuration ----------------------------------------------------------------
+
 
 def test_json_and_junit_parse(asset, tmp_path):
     rewrite_normals(asset, lambda rgb: np.dstack([rgb[:, :, 0], 1 - rgb[:, :, 1], rgb[:, :, 2]]))
@@ -257,7 +296,7 @@ def test_json_and_junit_parse(asset, tmp_path):
 
 def test_thresholds_from_config_file(baked, tmp_path):
     cfg = tmp_path / "check.toml"
-    cfg.write_text("min_coverage = 0.5\n")                # the cross layout covers 0.375
+    cfg.write_text("min_coverage = 0.5\n")  # the cross layout covers 0.375
     code, doc = run(baked, tmp_path, "--config", str(cfg))
     assert code == 1
     failed = assert_only_fails(doc, ["coverage[mask.png]"])
@@ -269,8 +308,9 @@ def test_thresholds_from_pyproject(baked, tmp_path, monkeypatch):
     project = tmp_path / "proj" / "sub"
     project.mkdir(parents=True)
     (tmp_path / "proj" / "pyproject.toml").write_text(
-        "[project]\nname = 'x'\n\n[tool.parallax.check]\nmin_coverage = 0.5\nmax_miss_rate = 0\n")
-    monkeypatch.chdir(project)                        # found in a parent folder
+        "[project]\nname = 'x'\n\n[tool.parallax.check]\nmin_coverage = 0.5\nmax_miss_rate = 0\n"
+    )
+    monkeypatch.chdir(project)  # found in a parent folder
     code, doc = run(baked, tmp_path)
     assert code == 1
     assert_only_fails(doc, ["coverage[mask.png]"])
@@ -293,6 +333,7 @@ def test_a_crashing_check_is_an_error_not_a_pass(baked, tmp_path, monkeypatch):
 
     def broken(asset, config):
         raise ZeroDivisionError("boom")
+
     monkeypatch.setattr(check, "CHECKS", check.CHECKS[:3] + (broken,))
     code, doc = run(baked, tmp_path)
     assert code == 2
@@ -311,18 +352,29 @@ def test_several_assets_in_one_run(baked, asset, tmp_path):
 
 # --- render regression (--golden) -------------------------------------------------------------
 
+
 @pytest.fixture
 def golden_gl(gl_ctx, monkeypatch):
     """Golden renders on the session's GL context (one context per process: see viewer.golden.golden_context)."""
     import viewer.golden as golden
+
     monkeypatch.setattr(golden, "golden_context", lambda: gl_ctx)
     return gl_ctx
 
 
 def test_golden_renders_round_trip_and_catch_a_regression(asset, tmp_path, golden_gl):
     golden = tmp_path / "golden"
-    code, doc = run(asset, tmp_path, "--golden", str(golden), "--update-golden",
-                    "--set", "gltf_validator=off", "--set", "golden_size=96")
+    code, doc = run(
+        asset,
+        tmp_path,
+        "--golden",
+        str(golden),
+        "--update-golden",
+        "--set",
+        "gltf_validator=off",
+        "--set",
+        "golden_size=96",
+    )
     assert code == 0
     # updating compares nothing (a render against the image just written from it proves nothing)
     updated = [r for r in rows(doc) if r["name"] == "golden"]
@@ -331,32 +383,31 @@ def test_golden_renders_round_trip_and_catch_a_regression(asset, tmp_path, golde
     written = sorted(p.name for p in (golden / name).glob("*.png"))
     assert written == ["normal-front.png", "pom-below.png", "pom-front.png", "pom-side.png"]
     assert read_image(golden / name / "pom-front.png").shape == (96, 96, 4)
-    code, doc = run(asset, tmp_path, "--golden", str(golden), "--set", "gltf_validator=off",
-                    "--set", "golden_size=96")
+    code, doc = run(asset, tmp_path, "--golden", str(golden), "--set", "gltf_validator=off", "--set", "golden_size=96")
     assert code == 0
     ssim = [r["value"] for r in rows(doc) if r["name"] == "golden"]
-    assert len(ssim) == 4 and min(ssim) > 0.999                    # same renderer, same maps
+    assert len(ssim) == 4 and min(ssim) > 0.999  # same renderer, same maps
     # a regression: the depth map inverted (and packed / embedded like a bake would)
     depth = 1.0 - read_image(asset / "depth.png")
     write_png(asset / "depth.png", depth, 16)
     embed_maps(asset)
-    code, doc = run(asset, tmp_path, "--golden", str(golden), "--set", "gltf_validator=off",
-                    "--set", "golden_size=96")
+    code, doc = run(asset, tmp_path, "--golden", str(golden), "--set", "gltf_validator=off", "--set", "golden_size=96")
     assert code == 1
     failed = {k: v for k, v in by_status(doc, "fail").items() if k.startswith("golden")}
     assert failed, by_status(doc, "fail")
     label, msg = next(iter(failed.items()))
-    view = label[len(f"golden[{name}/"):-len(".png]")]
+    view = label[len(f"golden[{name}/") : -len(".png]")]
     assert msg.startswith(f"{name}/{view}.png: SSIM") and "below 0.98" in msg
     strip = read_image(golden / name / "_diff" / f"{view}.png")
-    assert strip.shape == (96, 3 * 96, 4)                           # golden | render | difference
-    assert strip[:, 2 * 96:, :3].max() > 0.5
+    assert strip.shape == (96, 3 * 96, 4)  # golden | render | difference
+    assert strip[:, 2 * 96 :, :3].max() > 0.5
 
 
 def test_golden_missing_images_fail_and_missing_folder_cannot_run(baked, tmp_path, golden_gl):
     (tmp_path / "empty").mkdir()
-    code, doc = run(baked, tmp_path, "--golden", str(tmp_path / "empty"), "--set", "gltf_validator=off",
-                    "--set", "golden_size=64")
+    code, doc = run(
+        baked, tmp_path, "--golden", str(tmp_path / "empty"), "--set", "gltf_validator=off", "--set", "golden_size=64"
+    )
     assert code == 1
     assert all("no golden image" in m for k, m in by_status(doc, "fail").items())
     assert len(by_status(doc, "fail")) == 4

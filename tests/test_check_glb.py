@@ -29,9 +29,11 @@ from parallax.cli import main
 
 # --- GLB --------------------------------------------------------------------------------------
 
+
 def test_zeroed_tangents_fail(asset, tmp_path):
     def zero(doc, binary):
         writable(attribute_view(doc, binary, "TANGENT"))[:] = 0.0
+
     edit_glb(glb_path(asset), zero)
     rehash(asset, "mesh")
     code, doc = run(asset, tmp_path)
@@ -50,8 +52,9 @@ def test_rotated_tangents_disagree_with_regenerated(asset, tmp_path):
         t = writable(attribute_view(doc, binary, "TANGENT"))
         n = attribute_view(doc, binary, "NORMAL").astype(np.float64)
         b = np.cross(n, t[:, :3])
-        a = np.radians(10.0)                            # still unit and orthogonal to N
+        a = np.radians(10.0)  # still unit and orthogonal to N
         t[:, :3] = (np.cos(a) * t[:, :3] + np.sin(a) * b).astype(np.float32)
+
     edit_glb(glb_path(asset), rotate)
     rehash(asset, "mesh")
     code, doc = run(asset, tmp_path)
@@ -64,6 +67,7 @@ def test_rotated_tangents_disagree_with_regenerated(asset, tmp_path):
 def test_flipped_handedness_disagrees_with_regenerated(asset, tmp_path):
     def flip_w(doc, binary):
         writable(attribute_view(doc, binary, "TANGENT"))[:, 3] *= -1.0
+
     edit_glb(glb_path(asset), flip_w)
     rehash(asset, "mesh")
     code, doc = run(asset, tmp_path)
@@ -74,7 +78,8 @@ def test_flipped_handedness_disagrees_with_regenerated(asset, tmp_path):
 
 def test_uvs_outside_unit_square_fail(asset, tmp_path):
     def shift(doc, binary):
-        writable(attribute_view(doc, binary, "TEXCOORD_0"))[:, 0] += 1.0   # a UDIM-style tile
+        writable(attribute_view(doc, binary, "TEXCOORD_0"))[:, 0] += 1.0  # a UDIM-style tile
+
     edit_glb(glb_path(asset), shift)
     rehash(asset, "mesh")
     code, doc = run(asset, tmp_path)
@@ -83,13 +88,16 @@ def test_uvs_outside_unit_square_fail(asset, tmp_path):
     assert "outside [0, 1]" in failed[f"glb_uvs[{name}]"]
 
 
-@pytest.mark.parametrize("tamper, words", [
-    ("length", "header length is"),
-    ("index", "indices reach"),
-    ("count", "runs past its bufferView"),
-    ("version", "asset.version is '1.0'"),
-    ("json", "JSON chunk does not parse"),
-])
+@pytest.mark.parametrize(
+    "tamper, words",
+    [
+        ("length", "header length is"),
+        ("index", "indices reach"),
+        ("count", "runs past its bufferView"),
+        ("version", "asset.version is '1.0'"),
+        ("json", "JSON chunk does not parse"),
+    ],
+)
 def test_tampered_glb_fails_structure(asset, tmp_path, tamper, words):
     path = glb_path(asset)
     if tamper == "length":
@@ -101,16 +109,18 @@ def test_tampered_glb_fails_structure(asset, tmp_path, tamper, words):
         raw[20:22] = b"[{"
         path.write_bytes(bytes(raw))
     else:
+
         def edit(doc, binary):
             prim = doc["meshes"][0]["primitives"][0]
             if tamper == "index":
                 acc = doc["accessors"][prim["indices"]]
                 view = doc["bufferViews"][acc["bufferView"]]
-                struct.pack_into("<I", binary, view.get("byteOffset", 0) + acc.get("byteOffset", 0), 10 ** 6)
+                struct.pack_into("<I", binary, view.get("byteOffset", 0) + acc.get("byteOffset", 0), 10**6)
             elif tamper == "count":
                 doc["accessors"][prim["attributes"]["POSITION"]]["count"] *= 50
             else:
                 doc["asset"]["version"] = "1.0"
+
         edit_glb(path, edit)
     rehash(asset, "mesh")
     code, doc = run(asset, tmp_path)
@@ -123,7 +133,7 @@ def test_tampered_glb_fails_structure(asset, tmp_path, tamper, words):
 
 
 def test_glb_with_another_bakes_texture_fails_material(asset, tmp_path):
-    embed_maps(asset, normal="normal_derived.png")     # not normal.png
+    embed_maps(asset, normal="normal_derived.png")  # not normal.png
     code, doc = run(asset, tmp_path)
     name = manifest(asset)["mesh"]
     failed = assert_only_fails(doc, [f"glb_material[{name}]"])
@@ -131,7 +141,7 @@ def test_glb_with_another_bakes_texture_fails_material(asset, tmp_path):
 
 
 def test_rewritten_glb_passes(asset, tmp_path):
-    embed_maps(asset)                                  # the same maps again: nothing to find
+    embed_maps(asset)  # the same maps again: nothing to find
     code, doc = run(asset, tmp_path)
     assert code == 0, by_status(doc, "fail")
 
@@ -139,9 +149,11 @@ def test_rewritten_glb_passes(asset, tmp_path):
 def test_validator_errors_are_failures(asset, tmp_path):
     if not validator_available():
         pytest.skip("node / gltf-validator not available")
+
     def bad_min(doc, binary):
         doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"]["POSITION"]]["min"] = [0.0, 0.0, 0.0]
-    edit_glb(glb_path(asset), bad_min)       # our structure check does not compare bounds; Khronos does
+
+    edit_glb(glb_path(asset), bad_min)  # our structure check does not compare bounds; Khronos does
     rehash(asset, "mesh")
     code, doc = run(asset, tmp_path)
     name = manifest(asset)["mesh"]

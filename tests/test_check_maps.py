@@ -8,7 +8,6 @@ not about hashes (so only the intended check can fail), and runs the CLI through
 (helpers: tests/helpers/checks.py).
 """
 
-
 import numpy as np
 import pytest
 
@@ -24,6 +23,7 @@ from helpers.data import MESHES
 from pipeline.asset.images import read_image, write_exr, write_png
 
 # --- map contents -----------------------------------------------------------------------------
+
 
 def test_nan_in_exr_fails(asset, tmp_path):
     height = read_image(asset / "height.exr")
@@ -87,6 +87,7 @@ def test_flipped_green_fails(asset, tmp_path):
     def flip(rgb):
         rgb[:, :, 1] = 1.0 - rgb[:, :, 1]
         return rgb
+
     rewrite_normals(asset, flip)
     code, doc = run(asset, tmp_path)
     assert code == 1
@@ -114,20 +115,24 @@ def test_dx_bake_passes_with_its_convention(tmp_path_factory, tmp_path):
 
 def test_unnormalised_normals_fail(asset, tmp_path):
     def shrink(rgb):
-        n = (rgb * 2 - 1) * 0.98          # 2 % short: what blurring or 8-bit resaving does
+        n = (rgb * 2 - 1) * 0.98  # 2 % short: what blurring or 8-bit resaving does
         return n * 0.5 + 0.5
+
     rewrite_normals(asset, shrink)
     code, doc = run(asset, tmp_path)
     assert code == 1
     failed = by_status(doc, "fail")
     assert "normal_unit[normal.png]" in failed and "not unit length" in failed["normal_unit[normal.png]"]
-    assert next(r["value"] for r in rows(doc) if r["label"] == "normal_unit[normal.png]") == pytest.approx(0.02, abs=1e-4)
+    assert next(r["value"] for r in rows(doc) if r["label"] == "normal_unit[normal.png]") == pytest.approx(
+        0.02, abs=1e-4
+    )
 
 
 def test_normals_pointing_inwards_fail(asset, tmp_path):
     def invert_blue(rgb):
         rgb[:40, :, 2] = 1.0 - rgb[:40, :, 2]
         return rgb
+
     rewrite_normals(asset, invert_blue)
     code, doc = run(asset, tmp_path)
     failed = by_status(doc, "fail")
@@ -145,10 +150,19 @@ def test_green_on_a_coarse_curved_low_poly(tmp_path_factory, tmp_path):
     h * dN/du term of a coarse curved low-poly dominates); the displaced-surface model does not."""
     from pipeline.bake import bake
     from pipeline.bake.config import BakeConfig
+
     spot = MESHES / "spot"
     out = tmp_path / "spot"
-    bake(BakeConfig(high=str(spot / "spot_triangulated.obj"), low=str(spot / "spot_control_mesh.obj"),
-                    out=str(out), resolution=128, padding=4, quiet=True))
+    bake(
+        BakeConfig(
+            high=str(spot / "spot_triangulated.obj"),
+            low=str(spot / "spot_control_mesh.obj"),
+            out=str(out),
+            resolution=128,
+            padding=4,
+            quiet=True,
+        )
+    )
     code, doc = run(out, tmp_path, "--set", "gltf_validator=off")
     green = next(r for r in rows(doc) if r["label"] == "normal_green[normal.png]")
     assert green["status"] == "pass", green["message"]
@@ -161,10 +175,11 @@ def test_green_on_a_coarse_curved_low_poly(tmp_path_factory, tmp_path):
 
 # --- coverage, misses, padding ----------------------------------------------------------------
 
+
 def test_misses_over_threshold_fail(asset, tmp_path):
     mask = read_image(asset / "mask.png")[:, :, 0] > 0.5
     misses = np.zeros(mask.shape, np.float32)
-    idx = np.argwhere(mask)[:200]                      # 200 of 6144 covered texels: 3.3 %
+    idx = np.argwhere(mask)[:200]  # 200 of 6144 covered texels: 3.3 %
     misses[idx[:, 0], idx[:, 1]] = 1.0
     write_png(asset / "misses.png", misses, 8)
     rehash(asset, "misses")
@@ -194,19 +209,20 @@ def test_padding_removed_fails(asset, tmp_path, key):
     from pipeline.check.asset import CheckedAsset
     from pipeline.check.files import check_manifest
     from pipeline.check.maps import map_background
+
     a = CheckedAsset(asset)
     check_manifest(a, None)
     covered = a.covered()
     name = a.file_name(key)
     pixels = read_image(asset / name)
     bg, _ = map_background(a, key)
-    pixels[~covered] = bg                              # what a tool that clears the background does
+    pixels[~covered] = bg  # what a tool that clears the background does
     if key == "height":
         write_exr(asset / name, pixels)
     else:
         write_png(asset / name, pixels, 16)
     keys = [key]
-    if key in ("normal", "depth"):                     # keep the packed map consistent
+    if key in ("normal", "depth"):  # keep the packed map consistent
         pack = read_image(asset / "normal_depth.png")
         if key == "normal":
             pack[:, :, :3] = pixels
@@ -226,10 +242,11 @@ def test_padding_removed_fails(asset, tmp_path, key):
 
 def test_padding_beyond_the_distance_fails(asset, tmp_path):
     from scipy.ndimage import distance_transform_edt
+
     mask = read_image(asset / "mask.png")[:, :, 0] > 0.5
     _, (ir, ic) = distance_transform_edt(~mask, return_indices=True)
     height = read_image(asset / "height.exr")
-    write_exr(asset / "height.exr", height[ir, ic])    # dilated over the whole map
+    write_exr(asset / "height.exr", height[ir, ic])  # dilated over the whole map
     rehash(asset, "height")
     code, doc = run(asset, tmp_path)
     assert code == 1

@@ -39,6 +39,7 @@ def _smooth(shape, sigma, seed, levels=None):
 
 # --- reference 1: brute force over side segments --------------------------------------------------
 
+
 def _side_segments(depth, tile):
     """Every descending side as a UV segment: (u0, v0, u1, v1), the shallow texel's depth, and the
     side's outward normal (nu, nv) (from the shallow texel towards the deeper neighbour)."""
@@ -48,10 +49,12 @@ def _side_segments(depth, tile):
         for c in range(w):
             # texel (r, c) covers u in [c/w, (c+1)/w], v in [1 - (r+1)/h, 1 - r/h]
             u0, u1, v0, v1 = c / w, (c + 1) / w, 1 - (r + 1) / h, 1 - r / h
-            for (nr, nc), seg, normal in (((r, c + 1), (u1, v0, u1, v1), (1, 0)),
-                                          ((r, c - 1), (u0, v0, u0, v1), (-1, 0)),
-                                          ((r + 1, c), (u0, v0, u1, v0), (0, -1)),
-                                          ((r - 1, c), (u0, v1, u1, v1), (0, 1))):
+            for (nr, nc), seg, normal in (
+                ((r, c + 1), (u1, v0, u1, v1), (1, 0)),
+                ((r, c - 1), (u0, v0, u0, v1), (-1, 0)),
+                ((r + 1, c), (u0, v0, u1, v0), (0, -1)),
+                ((r - 1, c), (u0, v1, u1, v1), (0, 1)),
+            ):
                 if tile:
                     nr, nc = nr % h, nc % w
                 elif not (0 <= nr < h and 0 <= nc < w):
@@ -90,6 +93,7 @@ def _brute_cone(depth, tile=True, max_ratio=1.0, texels=None):
 
 
 # --- reference 2: 2-D rays through the texel grid -------------------------------------------------
+
 
 def _traced_cone(depth, tile=True, max_ratio=1.0, eps=1e-7):
     """Smallest exit distance / depth difference over rays from each texel centre (texel units
@@ -145,6 +149,7 @@ def _traced_cone(depth, tile=True, max_ratio=1.0, eps=1e-7):
 
 # --- the kernel against the references ------------------------------------------------------------
 
+
 def _noise(shape, seed):
     return np.random.default_rng(seed).random(shape).astype(np.float32)
 
@@ -190,8 +195,11 @@ def test_search_paths_match_brute_force(monkeypatch, tile, band_rows):
     if tile not in _SEARCH_PATHS_WANT:  # (the same for every band size)
         _SEARCH_PATHS_WANT[tile] = _brute_cone(depth, tile)
     for max_ratio in (1.0, 0.05):  # (the definition caps the minimum: brute(cap) = min(cap, brute(1)))
-        np.testing.assert_allclose(relaxed_cone_map(depth, tile=tile, max_ratio=max_ratio),
-                                   np.minimum(max_ratio, _SEARCH_PATHS_WANT[tile]), rtol=1e-6)
+        np.testing.assert_allclose(
+            relaxed_cone_map(depth, tile=tile, max_ratio=max_ratio),
+            np.minimum(max_ratio, _SEARCH_PATHS_WANT[tile]),
+            rtol=1e-6,
+        )
 
 
 def test_threads_do_not_change_the_map(monkeypatch):
@@ -235,6 +243,7 @@ def test_matches_traced_rays(tile):
 
 
 # --- analytic shapes -------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("value", [0.0, 0.37, 1.0])
 @pytest.mark.parametrize("tile", [True, False])
@@ -295,15 +304,14 @@ def test_step_tile_wraps_clamp_does_not(axis):
     # (the copy of the band's last texel, one period on)
     texels = np.minimum(idx + 0.5, n + n // 2 - 0.5 - idx)
     want = np.minimum(texels / n / (0.9 - 0.2), 1.0)
-    got = tiled[:, n // 2:] if axis == 1 else tiled[h // 2:, :].T
+    got = tiled[:, n // 2 :] if axis == 1 else tiled[h // 2 :, :].T
     np.testing.assert_allclose(got, np.broadcast_to(want, got.shape), rtol=1e-6)
     high = tiled[:, : n // 2] if axis == 1 else tiled[: h // 2, :]
     assert np.all(high == 1.0)
 
 
 def test_descending_sides_bits():
-    depth = np.array([[0.5, 0.2, 0.5],
-                      [0.5, 0.5, 0.5]], np.float32)
+    depth = np.array([[0.5, 0.2, 0.5], [0.5, 0.5, 0.5]], np.float32)
     sides = descending_sides(depth, tile=False)
     assert sides[0, 1] == 1 | 2 | 4  # +column, -column and +row neighbours are deeper; no row above
     assert sides[0, 0] == 0 and sides[1, 1] == 0
@@ -322,6 +330,7 @@ def test_rejects_bad_input():
 
 
 # --- encoding -------------------------------------------------------------------------------------
+
 
 def test_encoding_round_trips_through_a_16_bit_png(tmp_path):
     cone = relaxed_cone_map(_smooth((32, 40), 2.0, 10))
@@ -343,6 +352,7 @@ def test_encoding_round_trips_through_a_16_bit_png(tmp_path):
 
 
 # --- ray marching ---------------------------------------------------------------------------------
+
 
 class _Field:
     """The texel-column height field of a tiled depth map, sampled nearest (row 0 = v = 1)."""
@@ -387,10 +397,10 @@ def _linear_first_hit(field, start, ds, samples=8192):
     t = (np.arange(1, samples + 1) / samples)[None, :]
     hit = np.full(len(start), np.inf)
     for i in range(0, len(start), 256):
-        uv = start[i:i + 256, None, :] + ds[i:i + 256, None, :] * t[..., None]
+        uv = start[i : i + 256, None, :] + ds[i : i + 256, None, :] * t[..., None]
         inside = t >= field.depth_at(uv.reshape(-1, 2)).reshape(uv.shape[:2])
         first = np.argmax(inside, axis=1)
-        hit[i:i + 256] = np.where(inside.any(axis=1), t[0, first], np.inf)
+        hit[i : i + 256] = np.where(inside.any(axis=1), t[0, first], np.inf)
     return hit
 
 
@@ -422,10 +432,16 @@ def _cone_march(field, start, ds, steps, exact):
             # outside the cone: to the edge of the texel (plus a hair) or down to its top
             col, row = uv[:, 0] * field.w, (1.0 - uv[:, 1]) * field.h
             with np.errstate(divide="ignore", invalid="ignore"):
-                tc = np.where(ds[:, 0] > 0, (np.floor(col) + 1 - col) / (ds[:, 0] * field.w),
-                              np.where(ds[:, 0] < 0, (np.floor(col) - col) / (ds[:, 0] * field.w), np.inf))
-                tr = np.where(ds[:, 1] < 0, (np.floor(row) + 1 - row) / (-ds[:, 1] * field.h),
-                              np.where(ds[:, 1] > 0, (np.floor(row) - row) / (-ds[:, 1] * field.h), np.inf))
+                tc = np.where(
+                    ds[:, 0] > 0,
+                    (np.floor(col) + 1 - col) / (ds[:, 0] * field.w),
+                    np.where(ds[:, 0] < 0, (np.floor(col) - col) / (ds[:, 0] * field.w), np.inf),
+                )
+                tr = np.where(
+                    ds[:, 1] < 0,
+                    (np.floor(row) + 1 - row) / (-ds[:, 1] * field.h),
+                    np.where(ds[:, 1] > 0, (np.floor(row) - row) / (-ds[:, 1] * field.h), np.inf),
+                )
             to_edge = np.minimum(np.minimum(tc, tr) + 1e-9, h)
             # both are safe from here, so is the longer (the cone step alone stalls on its boundary)
             step = np.maximum(np.where(inside_cone, lo, 0.0), to_edge)
@@ -477,6 +493,7 @@ def test_shader_cone_march_with_binary_search_matches_linear_search(marching_fie
 
 
 # --- real data ------------------------------------------------------------------------------------
+
 
 def test_real_depth_map_properties():
     depth = read_image(BRICKS, channel=0)[::8, ::8, 0]  # 125 x 125 of the 1000 x 1000 JPEG

@@ -57,13 +57,15 @@ def pit(shape):
 
 def step(shape):
     d = np.zeros(shape, np.float32)
-    d[:, shape[1] // 2:] = 0.6
+    d[:, shape[1] // 2 :] = 0.6
     return d
 
 
-@pytest.mark.parametrize("depth", [smooth_random((14, 11), 3), smooth_random((12, 12), 7, 0.8),
-                                   pit((9, 13)), step((10, 10))],
-                         ids=["smooth-nonsquare", "rough", "pit", "step"])
+@pytest.mark.parametrize(
+    "depth",
+    [smooth_random((14, 11), 3), smooth_random((12, 12), 7, 0.8), pit((9, 13)), step((10, 10))],
+    ids=["smooth-nonsquare", "rough", "pit", "step"],
+)
 def test_cone_map_equals_brute_force(depth):
     got = relaxed_cone_map(depth, tile=False)
     expect = brute_cone(depth.astype(np.float64))

@@ -34,12 +34,19 @@ def run_diff(a, b, tmp_path, *extra):
 def test_identical_bakes_differ_by_nothing(old, new, tmp_path):
     code, rows, _ = run_diff(old, new, tmp_path)
     assert code == 0
-    assert set(rows) == {"changed[mask.png]", "changed[misses.png]", "abs[depth.png]", "abs[height.exr]",
-                         "abs[normal.png]", "angle[normal.png]", "abs[normal_derived.png]",
-                         "angle[normal_derived.png]"}
+    assert set(rows) == {
+        "changed[mask.png]",
+        "changed[misses.png]",
+        "abs[depth.png]",
+        "abs[height.exr]",
+        "abs[normal.png]",
+        "angle[normal.png]",
+        "abs[normal_derived.png]",
+        "angle[normal_derived.png]",
+    }
     for label, row in rows.items():
         assert row["status"] == "pass"
-        if label.startswith("angle"):   # arccos of a rounded 1.0
+        if label.startswith("angle"):  # arccos of a rounded 1.0
             assert row["details"]["max"] < 1e-5
         else:
             assert row["value"] == 0.0
@@ -49,7 +56,7 @@ def test_height_offset_is_measured_exactly(old, new, tmp_path):
     m = manifest(old)
     span = m["height"]["max"] - m["height"]["min"]
     height = read_image(new / "height.exr")
-    write_exr(new / "height.exr", height + np.float32(0.1 * span))   # every texel 10 % of the range up
+    write_exr(new / "height.exr", height + np.float32(0.1 * span))  # every texel 10 % of the range up
     code, rows, _ = run_diff(old, new, tmp_path)
     assert code == 1
     row = rows["abs[height.exr]"]
@@ -70,7 +77,7 @@ def test_normal_angles_against_ground_truth(old, new, tmp_path):
     write_png(new / "normal.png", flat, 16)
     code, rows, _ = run_diff(old, new, tmp_path)
     n = rgb[covered] * 2 - 1
-    truth = np.degrees(np.arccos(np.clip(n[:, 2] / np.linalg.norm(n, axis=1), -1, 1)))   # angle to +z
+    truth = np.degrees(np.arccos(np.clip(n[:, 2] / np.linalg.norm(n, axis=1), -1, 1)))  # angle to +z
     row = rows["angle[normal.png]"]
     assert row["details"]["p50"] == pytest.approx(np.percentile(truth, 50), abs=0.01)
     assert row["details"]["p99"] == pytest.approx(np.percentile(truth, 99), abs=0.01)
@@ -91,13 +98,13 @@ def test_flipped_green_is_over_tolerance(old, new, tmp_path):
 
 def test_coverage_change_is_counted(old, new, tmp_path):
     mask = read_image(new / "mask.png")
-    idx = np.argwhere(mask[:, :, 0] > 0.5)[:300]          # 300 covered texels dropped: 1.8 % of 128²
+    idx = np.argwhere(mask[:, :, 0] > 0.5)[:300]  # 300 covered texels dropped: 1.8 % of 128²
     mask[idx[:, 0], idx[:, 1]] = 0.0
     write_png(new / "mask.png", mask, 8)
     code, rows, _ = run_diff(old, new, tmp_path)
     assert code == 1
     row = rows["changed[mask.png]"]
-    assert row["details"]["changed"] == 300 and row["value"] == pytest.approx(300 / 128 ** 2)
+    assert row["details"]["changed"] == 300 and row["value"] == pytest.approx(300 / 128**2)
     assert row["status"] == "fail"
 
 
@@ -113,11 +120,22 @@ def test_a_second_real_bake_within_default_tolerances(old, tmp_path_factory, tmp
 def test_resolution_change_is_reported(old, tmp_path_factory, tmp_path):
     from pipeline.bake import bake
     from pipeline.bake.config import BakeConfig
+
     m = manifest(old)
     cfg = dict(m["config"])
     out = tmp_path / "r64"
-    bake(BakeConfig(high=cfg["high"], low=cfg["low"], out=str(out), resolution=64, padding=8,
-                    front=cfg["front"], back=cfg["back"], quiet=True))
+    bake(
+        BakeConfig(
+            high=cfg["high"],
+            low=cfg["low"],
+            out=str(out),
+            resolution=64,
+            padding=8,
+            front=cfg["front"],
+            back=cfg["back"],
+            quiet=True,
+        )
+    )
     code, rows, _ = run_diff(old, out, tmp_path)
     assert code == 1
     assert "resolution changed from 128x128 to 64x64" in rows["resolution[asset.json]"]["message"]

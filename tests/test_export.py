@@ -38,8 +38,16 @@ def bake_brick(folder, resolution=256):
     positions, faces = grid_mesh(129, brick_wall_height)
     write_ply(folder / "brick_high.ply", positions, faces)
     (folder / "plane_low.obj").write_text(plane_obj_text())
-    return bake(BakeConfig(high=str(folder / "brick_high.ply"), low=str(folder / "plane_low.obj"),
-                           out=str(folder / "asset"), resolution=resolution, quiet=True, name="brick"))
+    return bake(
+        BakeConfig(
+            high=str(folder / "brick_high.ply"),
+            low=str(folder / "plane_low.obj"),
+            out=str(folder / "asset"),
+            resolution=resolution,
+            quiet=True,
+            name="brick",
+        )
+    )
 
 
 @pytest.fixture(scope="module")
@@ -62,36 +70,57 @@ def u16(path):
 def constants(script):
     """Module-level NAME = constant assignments of a Python file."""
     tree = ast.parse(Path(script).read_text())
-    return {t.id: node.value.value for node in tree.body if isinstance(node, ast.Assign)
-            for t in node.targets if isinstance(t, ast.Name) and isinstance(node.value, ast.Constant)}
+    return {
+        t.id: node.value.value
+        for node in tree.body
+        if isinstance(node, ast.Assign)
+        for t in node.targets
+        if isinstance(t, ast.Name) and isinstance(node.value, ast.Constant)
+    }
 
 
 # --- KTX2 -------------------------------------------------------------------------------------------
+
 
 def test_ktx2_header_dfd_levels_and_data():
     depth = np.random.default_rng(7).integers(0, 65536, size=(6, 10), dtype=np.uint16)
     data = ktx2.encode_r16_unorm(depth)
     assert data[:12] == b"\xabKTX 20\xbb\r\n\x1a\n"
     k = ktx2.parse(data)
-    assert (k.vk_format, k.type_size, k.width, k.height, k.depth, k.layers, k.faces, k.supercompression) == \
-        (70, 2, 10, 6, 0, 0, 1, 0)
-    assert len(k.levels) == 4                            # 10x6, 5x3, 2x1, 1x1
+    assert (k.vk_format, k.type_size, k.width, k.height, k.depth, k.layers, k.faces, k.supercompression) == (
+        70,
+        2,
+        10,
+        6,
+        0,
+        0,
+        1,
+        0,
+    )
+    assert len(k.levels) == 4  # 10x6, 5x3, 2x1, 1x1
     assert k.dfd["descriptor"] == 0 and k.dfd["version"] == 2 and k.dfd["block_size"] == 40
     assert (k.dfd["model"], k.dfd["primaries"], k.dfd["transfer"], k.dfd["bytes_plane0"]) == (1, 1, 1, 2)
-    assert k.dfd["samples"] == [(0, 16, 0, 0, 65535)]    # 16 bits at 0, channel R, full range
+    assert k.dfd["samples"] == [(0, 16, 0, 0, 65535)]  # 16 bits at 0, channel R, full range
     assert k.kvd["KTXorientation"] == "rd"
     assert np.array_equal(k.level_u16(0), depth)
     # level 1 by hand: the rounded mean of each 2 x 2 block
     a = depth.astype(np.float64)
-    expect = np.array([[round((a[2 * r, 2 * c] + a[2 * r + 1, 2 * c] + a[2 * r, 2 * c + 1] + a[2 * r + 1, 2 * c + 1]) / 4)
-                        for c in range(5)] for r in range(3)])
+    expect = np.array(
+        [
+            [
+                round((a[2 * r, 2 * c] + a[2 * r + 1, 2 * c] + a[2 * r, 2 * c + 1] + a[2 * r + 1, 2 * c + 1]) / 4)
+                for c in range(5)
+            ]
+            for r in range(3)
+        ]
+    )
     assert np.array_equal(k.level_u16(1), expect)
     # odd sides drop their last row / column: 5 x 3 -> 2 x 1 -> 1 x 1
-    level2 = [round(float(expect[0:2, 2 * c:2 * c + 2].mean())) for c in range(2)]
+    level2 = [round(float(expect[0:2, 2 * c : 2 * c + 2].mean())) for c in range(2)]
     assert k.level_u16(2).tolist() == [level2]
     assert k.level_u16(3)[0, 0] == round((level2[0] + level2[1]) / 2)
     # the spec's layout: level index offsets 4-aligned, smallest level first in the file
-    offsets = [int.from_bytes(data[80 + 24 * i:88 + 24 * i], "little") for i in range(4)]
+    offsets = [int.from_bytes(data[80 + 24 * i : 88 + 24 * i], "little") for i in range(4)]
     assert all(o % 4 == 0 for o in offsets) and offsets == sorted(offsets, reverse=True)
 
 
@@ -103,6 +132,7 @@ def test_ktx2_refuses_what_it_cannot_write():
 
 
 # --- every engine -----------------------------------------------------------------------------------
+
 
 def test_export_all_prints_the_checked_table(brick, tmp_path, capsys):
     code = main(["export", brick["_dir"], "--engine", "bevy", "--out", str(tmp_path / "bevy")])
@@ -128,7 +158,7 @@ def test_godot_material_and_import_hints(brick, exported):
     assert "compress/normal_map=1" in (folder / "brick_normal.png.import").read_text()
     assert "compress/normal_map=2" in (folder / "brick_depth.exr.import").read_text()
     asset = Path(brick["_dir"])
-    assert np.array_equal(u16(folder / "brick_normal.png"), u16(asset / "normal.png"))   # 'gl' asset: as is
+    assert np.array_equal(u16(folder / "brick_normal.png"), u16(asset / "normal.png"))  # 'gl' asset: as is
     depth = read_image(folder / "brick_depth.exr")[:, :, 0]
     assert np.array_equal(quantize(depth, 16), u16(asset / "depth.png")[:, :, 0])
 
@@ -155,7 +185,7 @@ def test_unity_parallax_is_clamped_with_a_warning(brick, tmp_path, capsys):
     asset = tmp_path / "deep"
     shutil.copytree(brick["_dir"], asset)
     manifest = json.loads((asset / "asset.json").read_text())
-    manifest["parallax"]["height_scale_uv"] = 0.2                      # 1.42 x 0.2 = 0.284 > 0.08
+    manifest["parallax"]["height_scale_uv"] = 0.2  # 1.42 x 0.2 = 0.284 > 0.08
     (asset / "asset.json").write_text(json.dumps(manifest))
     assert main(["export", str(asset), "--engine", "unity", "--out", str(tmp_path / "u"), "--quiet"]) == 0
     assert "clamped to 0.08" in capsys.readouterr().err
@@ -177,9 +207,16 @@ def test_unreal_directx_normal_and_script(brick, exported):
     assert c["REFERENCE_PLANE"] == pytest.approx(1.0 - brick["parallax"]["depth_of_zero_height"])
     assert (c["MIN_STEPS"], c["MAX_STEPS"]) == (8, 32)
     text = script.read_text()
-    for api in ("AssetToolsHelpers", "AssetImportTask", "MaterialEditingLibrary",
-                "MaterialInstanceConstantFactoryNew", "ParallaxOcclusionMapping", '"Height Ratio"',
-                '"Reference Plane"', '"Parallax UVs"'):
+    for api in (
+        "AssetToolsHelpers",
+        "AssetImportTask",
+        "MaterialEditingLibrary",
+        "MaterialInstanceConstantFactoryNew",
+        "ParallaxOcclusionMapping",
+        '"Height Ratio"',
+        '"Reference Plane"',
+        '"Parallax UVs"',
+    ):
         assert api in text
     for file in (c["MESH_FILE"], c["NORMAL_FILE"], c["HEIGHT_FILE"]):
         assert (folder / file).is_file()
@@ -199,7 +236,7 @@ def test_a_directx_asset_is_converted_for_each_engine(brick, tmp_path):
     manifest["files"]["normal"].pop("sha256", None)
     (asset / "asset.json").write_text(json.dumps(manifest))
     assert main(["export", str(asset), "--engine", "all", "--out", str(tmp_path / "out"), "--quiet"]) == 0
-    for engine in ("godot", "unity", "bevy"):                          # +Y engines get the +Y map back
+    for engine in ("godot", "unity", "bevy"):  # +Y engines get the +Y map back
         assert np.array_equal(u16(tmp_path / "out" / engine / "brick_normal.png"), gl), engine
     assert np.array_equal(u16(tmp_path / "out" / "unreal" / "brick_normal_dx.png"), dx)
 
@@ -249,7 +286,7 @@ def _bpy_python():
     pytest.skip("bpy is not installed: set PARALLAX_BPY_PYTHON to a Python with `pip install bpy==5.0.1`")
 
 
-BPY_CHECK = r'''
+BPY_CHECK = r"""
 import json, runpy, sys
 import bpy, numpy as np
 bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -275,14 +312,15 @@ print("RESULT " + json.dumps({"materials": len(materials), "scale": disp.inputs[
     "size": list(image.size), "method": materials[0].displacement_method,
     "modifiers": [m.type for o in bpy.data.objects for m in o.modifiers],
     "relief_vs_flat": float(np.abs(relief - flat).mean())}))
-'''
+"""
 
 
 def test_blender_script_builds_the_node_tree_and_cycles_shows_the_relief(brick, exported, tmp_path):
     python = _bpy_python()
     script = exported / "blender" / "brick_blender.py"
-    run = subprocess.run([python, "-c", BPY_CHECK, str(script), str(tmp_path)], capture_output=True, text=True,
-                         timeout=180)
+    run = subprocess.run(
+        [python, "-c", BPY_CHECK, str(script), str(tmp_path)], capture_output=True, text=True, timeout=180
+    )
     assert run.returncode == 0, run.stderr[-2000:]
     result = json.loads(run.stdout.split("RESULT ", 1)[1].splitlines()[0])
     h = brick["height"]
@@ -309,6 +347,7 @@ def test_bad_asset_folder_is_one_error_and_writes_nothing(tmp_path, capsys):
 
 # --- the GLB through glTF tools ---------------------------------------------------------------------
 
+
 def _gltf_transform(*args):
     if shutil.which("node") is None or not GLTF_TRANSFORM.is_file():
         pytest.skip("node / @gltf-transform/cli not installed: run tools/setup.sh (npm install in tools/)")
@@ -324,7 +363,7 @@ def test_glb_keeps_depth_and_scale_through_gltf_transform(gl_ctx, brick, tmp_pat
     from viewer.scene import load_scene
 
     asset = Path(brick["_dir"])
-    bare = tmp_path / "bare"                     # no asset.json beside it: the GLB alone
+    bare = tmp_path / "bare"  # no asset.json beside it: the GLB alone
     bare.mkdir()
     _gltf_transform(command, asset / "brick.glb", bare / "brick.glb")
     prim = read_glb(bare / "brick.glb")[0]
@@ -333,12 +372,12 @@ def test_glb_keeps_depth_and_scale_through_gltf_transform(gl_ctx, brick, tmp_pat
     assert extras.depth_of_zero_height == pytest.approx(brick["parallax"]["depth_of_zero_height"])
     (tmp_path / "n.png").write_bytes(prim.textures["normalTexture"])
     pack = u16(tmp_path / "n.png")
-    assert np.array_equal(pack[:, :, :3], u16(asset / "normal.png"))      # RGB identical
+    assert np.array_equal(pack[:, :, :3], u16(asset / "normal.png"))  # RGB identical
     assert np.array_equal(pack[:, :, 3], u16(asset / "depth.png")[:, :, 0])
     from pipeline.check.validator import find_gltf_validator, run_gltf_validator
 
     node, package = find_gltf_validator()
-    if node and package:                          # the earlier layout had UNUSED_OBJECT /textures/0
+    if node and package:  # the earlier layout had UNUSED_OBJECT /textures/0
         for glb in (asset / "brick.glb", bare / "brick.glb"):
             report = run_gltf_validator(glb, node, package)
             assert report["issues"]["messages"] == [], (glb, report["issues"]["messages"])
@@ -356,9 +395,17 @@ def test_bare_glb_without_depth_falls_back_to_normal_mapping(gl_ctx, brick, tmp_
     from viewer.scene import load_scene
 
     prim = read_glb(Path(brick["_dir"]) / "brick.glb")[0]
-    path = tmp_path / "plain.glb"                # someone else's GLB: a normal map, no extras
-    write_glb(path, prim.positions, prim.normals, prim.uvs, prim.tangents, prim.faces,
-              images={"n": (Path(brick["_dir"]) / "normal.png").read_bytes()}, material={"normalTexture": "n"})
+    path = tmp_path / "plain.glb"  # someone else's GLB: a normal map, no extras
+    write_glb(
+        path,
+        prim.positions,
+        prim.normals,
+        prim.uvs,
+        prim.tangents,
+        prim.faces,
+        images={"n": (Path(brick["_dir"]) / "normal.png").read_bytes()},
+        material={"normalTexture": "n"},
+    )
     with pytest.warns(ViewerWarning, match="no depth map"):
         scene = load_scene(str(path))
     assert scene.maps.sources["depth"] == "constant"

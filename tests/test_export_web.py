@@ -13,8 +13,9 @@ from test_export import bake_brick
 from parallax.cli import main
 from pipeline.asset.images import read_image
 
-CHROMIUM = next((shutil.which(name) for name in ("chromium", "chromium-browser", "google-chrome")
-                 if shutil.which(name)), None)
+CHROMIUM = next(
+    (shutil.which(name) for name in ("chromium", "chromium-browser", "google-chrome") if shutil.which(name)), None
+)
 SIZE = 256
 
 
@@ -31,14 +32,31 @@ def page(tmp_path_factory):
 def screenshot(html, query, out):
     """The page at ``?query`` as Chromium shows it after 10 s of virtual time (the page loads
     three.js from data: URLs, then draws once)."""
-    run = subprocess.run([CHROMIUM, "--headless=new", "--no-sandbox", "--use-angle=swiftshader",
-                          "--enable-unsafe-swiftshader", "--allow-file-access-from-files",
-                          f"--window-size={SIZE},{SIZE}", "--virtual-time-budget=10000",
-                          "--enable-logging=stderr", "--v=0", f"--screenshot={out}",
-                          f"file://{html}?{query}"], capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [
+            CHROMIUM,
+            "--headless=new",
+            "--no-sandbox",
+            "--use-angle=swiftshader",
+            "--enable-unsafe-swiftshader",
+            "--allow-file-access-from-files",
+            f"--window-size={SIZE},{SIZE}",
+            "--virtual-time-budget=10000",
+            "--enable-logging=stderr",
+            "--v=0",
+            f"--screenshot={out}",
+            f"file://{html}?{query}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode == 0 and Path(out).is_file(), run.stderr[-2000:]
-    errors = [line for line in run.stderr.splitlines()
-              if "CONSOLE" in line and re.search(r"Shader Error|parallax page|INVALID_OPERATION", line)]
+    errors = [
+        line
+        for line in run.stderr.splitlines()
+        if "CONSOLE" in line and re.search(r"Shader Error|parallax page|INVALID_OPERATION", line)
+    ]
     assert not errors, "\n".join(errors)
     return read_image(out)[:, :, :3]
 

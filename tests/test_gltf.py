@@ -42,25 +42,29 @@ def split_glb(data):
     """(header (magic, version, length), JSON dict, raw JSON chunk bytes, BIN chunk bytes)."""
     header = struct.unpack_from("<III", data, 0)
     json_length, json_type = struct.unpack_from("<II", data, 12)
-    json_bytes = data[20:20 + json_length]
+    json_bytes = data[20 : 20 + json_length]
     bin_length, bin_type = struct.unpack_from("<II", data, 20 + json_length)
     assert (json_type, bin_type) == (0x4E4F534A, 0x004E4942)
-    bin_bytes = data[28 + json_length:28 + json_length + bin_length]
+    bin_bytes = data[28 + json_length : 28 + json_length + bin_length]
     assert len(bin_bytes) == bin_length
     return header, json.loads(json_bytes), json_bytes, bin_bytes
 
 
 def test_round_trip_is_exact(tmp_path, sphere, png_bytes):
-    path = write_sphere(tmp_path / "sphere.glb", sphere, images={"normal": png_bytes},
-                        material={"normalTexture": "normal", "extras": {"kind": "test"}},
-                        extras={"parallax": {"height_scale_uv": 0.05, "range": np.array([-1.5, 2.0]),
-                                             "count": np.int64(3)}}, name="ball")
+    path = write_sphere(
+        tmp_path / "sphere.glb",
+        sphere,
+        images={"normal": png_bytes},
+        material={"normalTexture": "normal", "extras": {"kind": "test"}},
+        extras={"parallax": {"height_scale_uv": 0.05, "range": np.array([-1.5, 2.0]), "count": np.int64(3)}},
+        name="ball",
+    )
     assert path == str(tmp_path / "sphere.glb")
     (prim,) = read_glb(path)
     np.testing.assert_array_equal(prim.positions, sphere.positions.astype(np.float32))
     np.testing.assert_array_equal(prim.normals, sphere.normals.astype(np.float32))
     np.testing.assert_array_equal(prim.tangents, sphere.tangents)
-    np.testing.assert_array_equal(prim.uvs, sphere.uvs.astype(np.float32))      # flipped twice, exactly
+    np.testing.assert_array_equal(prim.uvs, sphere.uvs.astype(np.float32))  # flipped twice, exactly
     np.testing.assert_array_equal(prim.faces, sphere.faces)
     assert prim.faces.dtype == np.int64 and prim.positions.dtype == np.float32
     assert prim.name == "ball"
@@ -81,21 +85,27 @@ def test_uvs_are_stored_top_left_and_round_trip_within_one_ulp(tmp_path):
     view = doc["bufferViews"][accessor["bufferView"]]
     stored = np.frombuffer(blob, "<f4", 2 * accessor["count"], view["byteOffset"]).reshape(-1, 2)
     np.testing.assert_array_equal(stored[:, 0], uvs[:, 0])
-    np.testing.assert_allclose(stored[:, 1], 1.0 - uvs[:, 1].astype(np.float64), atol=2.0 ** -25)
+    np.testing.assert_allclose(stored[:, 1], 1.0 - uvs[:, 1].astype(np.float64), atol=2.0**-25)
     (prim,) = read_glb(path)
     assert prim.tangents is None
-    assert np.abs(prim.uvs.astype(np.float64) - uvs).max() <= 2.0 ** -24
+    assert np.abs(prim.uvs.astype(np.float64) - uvs).max() <= 2.0**-24
 
 
 def test_structure_follows_the_spec(tmp_path, sphere, png_bytes):
-    path = write_sphere(tmp_path / "s.glb", sphere, images={"normal": png_bytes, "albedo": png_bytes},
-                        material={"normalTexture": {"index": "normal", "scale": 1.0},
-                                  "pbrMetallicRoughness": {"baseColorTexture": "albedo"}})
+    path = write_sphere(
+        tmp_path / "s.glb",
+        sphere,
+        images={"normal": png_bytes, "albedo": png_bytes},
+        material={
+            "normalTexture": {"index": "normal", "scale": 1.0},
+            "pbrMetallicRoughness": {"baseColorTexture": "albedo"},
+        },
+    )
     data = Path(path).read_bytes()
     (magic, version, length), doc, json_bytes, blob = split_glb(data)
     assert (magic, version, length) == (0x46546C67, 2, len(data))
     assert len(json_bytes) % 4 == 0 and len(blob) % 4 == 0
-    assert json_bytes.rstrip(b" ") == json_bytes.rstrip()        # JSON padded with spaces only
+    assert json_bytes.rstrip(b" ") == json_bytes.rstrip()  # JSON padded with spaces only
     assert doc["asset"]["version"] == "2.0" and doc["asset"]["generator"]
     assert doc["buffers"] == [{"byteLength": len(blob)}]
     prim = doc["meshes"][0]["primitives"][0]
@@ -104,11 +114,15 @@ def test_structure_follows_the_spec(tmp_path, sphere, png_bytes):
         assert view["byteOffset"] % 4 == 0 and view["byteOffset"] + view["byteLength"] <= len(blob)
     image_views = {image["bufferView"] for image in doc["images"]}
     assert all("target" not in doc["bufferViews"][v] for v in image_views)
-    assert [image["name"] for image in doc["images"]] == ["albedo", "normal"]    # sorted, deterministic
+    assert [image["name"] for image in doc["images"]] == ["albedo", "normal"]  # sorted, deterministic
     assert doc["materials"][0]["normalTexture"] == {"index": 1, "scale": 1.0}
     assert doc["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"] == {"index": 0}
-    expected = {"POSITION": ("VEC3", 5126, 34962), "NORMAL": ("VEC3", 5126, 34962),
-                "TANGENT": ("VEC4", 5126, 34962), "TEXCOORD_0": ("VEC2", 5126, 34962)}
+    expected = {
+        "POSITION": ("VEC3", 5126, 34962),
+        "NORMAL": ("VEC3", 5126, 34962),
+        "TANGENT": ("VEC4", 5126, 34962),
+        "TEXCOORD_0": ("VEC2", 5126, 34962),
+    }
     n = len(sphere.positions)
     arrays = {}
     for key, (kind, component, target) in expected.items():
@@ -126,24 +140,33 @@ def test_structure_follows_the_spec(tmp_path, sphere, png_bytes):
     assert set(np.unique(arrays["TANGENT"][:, 3])) == {1.0}
     for key in ("NORMAL", "TANGENT"):
         np.testing.assert_allclose(np.linalg.norm(arrays[key][:, :3], axis=1), 1.0, atol=1e-6)
-    assert [p.name for p in tmp_path.iterdir()] == ["s.glb"]                   # no temp file left
+    assert [p.name for p in tmp_path.iterdir()] == ["s.glb"]  # no temp file left
 
 
 def test_output_is_byte_identical_for_identical_input(tmp_path, sphere, png_bytes):
-    a = write_sphere(tmp_path / "a.glb", sphere, images={"n": png_bytes, "d": png_bytes},
-                     material={"normalTexture": "n"}, extras={"b": 1, "a": [0.5]})
-    b = write_sphere(tmp_path / "b.glb", sphere, images={"d": png_bytes, "n": png_bytes},
-                     material={"normalTexture": "n"}, extras={"a": [0.5], "b": 1})
+    a = write_sphere(
+        tmp_path / "a.glb",
+        sphere,
+        images={"n": png_bytes, "d": png_bytes},
+        material={"normalTexture": "n"},
+        extras={"b": 1, "a": [0.5]},
+    )
+    b = write_sphere(
+        tmp_path / "b.glb",
+        sphere,
+        images={"d": png_bytes, "n": png_bytes},
+        material={"normalTexture": "n"},
+        extras={"a": [0.5], "b": 1},
+    )
     assert Path(a).read_bytes() == Path(b).read_bytes()
-    c = write_sphere(tmp_path / "a.glb", sphere, images={"n": png_bytes})        # overwrite in place
+    c = write_sphere(tmp_path / "a.glb", sphere, images={"n": png_bytes})  # overwrite in place
     assert Path(c).read_bytes() != Path(b).read_bytes()
 
 
 def test_written_glb_loads_in_trimesh(tmp_path, sphere, png_bytes):
     trimesh = pytest.importorskip("trimesh")
     # (trimesh only builds texture visuals, hence keeps the UVs, for a primitive with a material)
-    path = write_sphere(tmp_path / "t.glb", sphere, images={"normal": png_bytes},
-                        material={"normalTexture": "normal"})
+    path = write_sphere(tmp_path / "t.glb", sphere, images={"normal": png_bytes}, material={"normalTexture": "normal"})
     mesh = trimesh.load(path, force="mesh")
     assert len(mesh.vertices) == len(sphere.positions) and len(mesh.faces) == len(sphere.faces)
     # trimesh keeps the OpenGL (v up) convention in memory, like us
@@ -177,7 +200,7 @@ def test_reads_blender_normal_tangent_mirror_test():
     np.testing.assert_array_equal(prim.positions.max(axis=0), np.float32(position["max"]))
     texcoord = doc["accessors"][attrs["TEXCOORD_0"]]
     np.testing.assert_allclose(prim.uvs[:, 0].min(), texcoord["min"][0], atol=1e-7)
-    np.testing.assert_allclose(prim.uvs[:, 1].min(), 1.0 - texcoord["max"][1], atol=1e-7)    # v flipped
+    np.testing.assert_allclose(prim.uvs[:, 1].min(), 1.0 - texcoord["max"][1], atol=1e-7)  # v flipped
     np.testing.assert_allclose(prim.uvs[:, 1].max(), 1.0 - texcoord["min"][1], atol=1e-7)
     assert prim.faces.max() == 2769
     assert prim.material["name"] == "Material" and prim.material["normalTexture"] == {"index": 1}
@@ -220,9 +243,11 @@ def test_node_transforms_are_applied(tmp_path, sphere, external):
     parent = np.eye(4)
     parent[:3, :3] = 2.0 * rotation
     parent[:3, 3] = [1.0, -2.0, 3.0]
-    quaternion = [0.0, 0.0, np.sin(np.pi / 8), np.cos(np.pi / 8)]                     # 45 deg about z
-    nodes = [{"matrix": parent.T.reshape(-1).tolist(), "children": [1]},           # column-major
-             {"mesh": 0, "translation": [0.5, 0, 0], "rotation": quaternion, "scale": [-1.0, 3.0, 1.0]}]
+    quaternion = [0.0, 0.0, np.sin(np.pi / 8), np.cos(np.pi / 8)]  # 45 deg about z
+    nodes = [
+        {"matrix": parent.T.reshape(-1).tolist(), "children": [1]},  # column-major
+        {"mesh": 0, "translation": [0.5, 0, 0], "rotation": quaternion, "scale": [-1.0, 3.0, 1.0]},
+    ]
     path = as_gltf(glb, tmp_path / "s.gltf", nodes, external=external)
     (prim,) = read_glb(path)
     c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)
@@ -236,9 +261,10 @@ def test_node_transforms_are_applied(tmp_path, sphere, external):
     normals = sphere.normals @ np.linalg.inv(m3)
     np.testing.assert_allclose(prim.normals, normals / np.linalg.norm(normals, axis=1, keepdims=True), atol=1e-6)
     tangents = sphere.tangents[:, :3] @ m3.T
-    np.testing.assert_allclose(prim.tangents[:, :3], tangents / np.linalg.norm(tangents, axis=1, keepdims=True),
-                               atol=1e-6)
-    assert (prim.tangents[:, 3] == -1).all()                   # det < 0: mirrored, w flipped
+    np.testing.assert_allclose(
+        prim.tangents[:, :3], tangents / np.linalg.norm(tangents, axis=1, keepdims=True), atol=1e-6
+    )
+    assert (prim.tangents[:, 3] == -1).all()  # det < 0: mirrored, w flipped
     np.testing.assert_array_equal(prim.faces, sphere.faces[:, [0, 2, 1]])
     # the winding still agrees with the normals, and regenerating the frame reproduces the read one
     p = prim.positions.astype(np.float64)[prim.faces]
@@ -247,10 +273,11 @@ def test_node_transforms_are_applied(tmp_path, sphere, external):
     # (M T . M^-T N = T . N: the transformed frame stays orthogonal)
     assert np.abs(np.einsum("ij,ij->i", prim.tangents[:, :3], prim.normals)).max() < 1e-5
     again = generate_tangents(prim.positions, prim.normals, prim.uvs, prim.faces)
-    used = np.unique(prim.faces)                # (2 pole vertices are in no face)
+    used = np.unique(prim.faces)  # (2 pole vertices are in no face)
     np.testing.assert_array_equal(again.tangents[used, 3], prim.tangents[used, 3])
-    error = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", again.tangents[used, :3],
-                                                   prim.tangents[used, :3]), -1, 1)))
+    error = np.degrees(
+        np.arccos(np.clip(np.einsum("ij,ij->i", again.tangents[used, :3], prim.tangents[used, :3]), -1, 1))
+    )
     # the non-uniform scale (-1, 3, 1) changes the projected corner angles, so directions differ a
     # little: measured p50 0.10, max 1.45 degrees
     assert np.median(error) < 0.5 and error.max() < 3.0
@@ -271,18 +298,21 @@ def test_primitives_without_indices_and_strips(tmp_path, sphere):
     strip_prim, plain = read_glb(path)
     flat = sphere.faces.reshape(-1)
     np.testing.assert_array_equal(strip_prim.faces[0], flat[[0, 1, 2]])
-    np.testing.assert_array_equal(strip_prim.faces[1], flat[[2, 1, 3]])     # odd strip triangles swap
+    np.testing.assert_array_equal(strip_prim.faces[1], flat[[2, 1, 3]])  # odd strip triangles swap
     assert len(strip_prim.faces) == len(flat) - 2
     n = len(sphere.positions)
     np.testing.assert_array_equal(plain.faces, np.arange(n - n % 3).reshape(-1, 3))
 
 
-@pytest.mark.parametrize("damage, message", [
-    (lambda b: b[: len(b) // 2], "truncated"),
-    (lambda b: b[:10], "truncated"),
-    (lambda b: b"glTX" + b[4:], "bad GLB magic"),
-    (lambda b: b[:4] + struct.pack("<I", 1) + b[8:], "version 1"),
-])
+@pytest.mark.parametrize(
+    "damage, message",
+    [
+        (lambda b: b[: len(b) // 2], "truncated"),
+        (lambda b: b[:10], "truncated"),
+        (lambda b: b"glTX" + b[4:], "bad GLB magic"),
+        (lambda b: b[:4] + struct.pack("<I", 1) + b[8:], "version 1"),
+    ],
+)
 def test_malformed_files_raise_user_error_naming_the_file(tmp_path, sphere, damage, message):
     good = Path(write_sphere(tmp_path / "good.glb", sphere)).read_bytes()
     bad = tmp_path / "bad.glb"

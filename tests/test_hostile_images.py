@@ -24,8 +24,12 @@ def png_header(width, height, channels=3, bits=8, idat=b""):
     def chunk(kind, data):
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
 
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, bits, color, 0, 0, 0))
-            + chunk(b"IDAT", idat) + chunk(b"IEND", b""))
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, bits, color, 0, 0, 0))
+        + chunk(b"IDAT", idat)
+        + chunk(b"IEND", b"")
+    )
 
 
 @pytest.fixture()
@@ -78,8 +82,14 @@ def test_the_limit_is_configurable(good_png, monkeypatch):
 def test_damaged_images_are_one_user_error(good_png, tmp_path, damage):
     data = good_png.read_bytes()
     path = tmp_path / "bad.png"
-    path.write_bytes({"truncated": data[: len(data) // 2], "garbage": b"\x89PNG\r\n\x1a\n" + bytes(range(200)),
-                      "no pixels": png_header(16, 16), "empty": b""}[damage])
+    path.write_bytes(
+        {
+            "truncated": data[: len(data) // 2],
+            "garbage": b"\x89PNG\r\n\x1a\n" + bytes(range(200)),
+            "no pixels": png_header(16, 16),
+            "empty": b"",
+        }[damage]
+    )
     with pytest.raises(UserError) as info:
         images.read_image(path)
     assert str(info.value).startswith(str(path))
@@ -139,10 +149,16 @@ def test_report_exit_codes_put_errors_first():
 # --- manifests ---------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("text, words", [
-    ("{", "does not parse as JSON"), ("[]", "not a JSON object"), ('{"schema": "other"}', "schema is 'other'"),
-    ('{"schema": "parallax-asset", "version": 99}', "version 99"),
-    ("\udcff", "does not parse as JSON")])
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("{", "does not parse as JSON"),
+        ("[]", "not a JSON object"),
+        ('{"schema": "other"}', "schema is 'other'"),
+        ('{"schema": "parallax-asset", "version": 99}', "version 99"),
+        ("\udcff", "does not parse as JSON"),
+    ],
+)
 def test_damaged_manifest_is_one_error_for_every_reader(tmp_path, capsys, text, words):
     folder = tmp_path / "asset"
     folder.mkdir()
@@ -160,8 +176,11 @@ FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthChe
 
 
 @FUZZ
-@given(edits=st.lists(st.tuples(st.integers(0, 4096), st.integers(0, 255)), min_size=1, max_size=6),
-       cut=st.floats(0.05, 1.0), ext=st.sampled_from([".png", ".exr"]))
+@given(
+    edits=st.lists(st.tuples(st.integers(0, 4096), st.integers(0, 255)), min_size=1, max_size=6),
+    cut=st.floats(0.05, 1.0),
+    ext=st.sampled_from([".png", ".exr"]),
+)
 def test_fuzz_image_reader(tmp_path_factory, edits, cut, ext):
     folder = tmp_path_factory.mktemp("img")
     seed = folder / f"seed{ext}"
@@ -180,12 +199,23 @@ def test_fuzz_image_reader(tmp_path_factory, edits, cut, ext):
 
 
 @FUZZ
-@given(doc=st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
-                        lambda kids: st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=8), kids, max_size=4),
-                        max_leaves=12),
-       keys=st.dictionaries(st.sampled_from(["schema", "version", "files", "mesh", "resolution", "parallax"]),
-                            st.none() | st.integers() | st.text(max_size=6) | st.just("parallax-asset")
-                            | st.just("../x") | st.just({"normal": {"path": "/etc/passwd"}}), max_size=6))
+@given(
+    doc=st.recursive(
+        st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+        lambda kids: st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=8), kids, max_size=4),
+        max_leaves=12,
+    ),
+    keys=st.dictionaries(
+        st.sampled_from(["schema", "version", "files", "mesh", "resolution", "parallax"]),
+        st.none()
+        | st.integers()
+        | st.text(max_size=6)
+        | st.just("parallax-asset")
+        | st.just("../x")
+        | st.just({"normal": {"path": "/etc/passwd"}}),
+        max_size=6,
+    ),
+)
 def test_fuzz_manifest_readers(tmp_path_factory, doc, keys):
     from pipeline.asset import output
     from pipeline.asset.manifest import load_manifest

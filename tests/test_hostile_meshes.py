@@ -22,8 +22,10 @@ SECRET = b"root:x:0:0:SECRET-OUTSIDE-BYTES"
 
 
 def _ply_binary(nv, nf, faces=None, positions=None):
-    head = (f"ply\nformat binary_little_endian 1.0\nelement vertex {nv}\nproperty float x\nproperty float y\n"
-            f"property float z\nelement face {nf}\nproperty list uchar int vertex_indices\nend_header\n")
+    head = (
+        f"ply\nformat binary_little_endian 1.0\nelement vertex {nv}\nproperty float x\nproperty float y\n"
+        f"property float z\nelement face {nf}\nproperty list uchar int vertex_indices\nend_header\n"
+    )
     body = b""
     if positions is not None:
         body += np.asarray(positions, "<f4").tobytes()
@@ -33,15 +35,22 @@ def _ply_binary(nv, nf, faces=None, positions=None):
 
 
 def _stl_binary(count, triangles):
-    return b"\0" * 80 + struct.pack("<I", count) + b"".join(
-        struct.pack("<12fH", *([0.0] * 3 + list(np.ravel(t))), 0) for t in triangles)
+    return (
+        b"\0" * 80
+        + struct.pack("<I", count)
+        + b"".join(struct.pack("<12fH", *([0.0] * 3 + list(np.ravel(t))), 0) for t in triangles)
+    )
 
 
 def _gltf(buffers, accessors=None, version="2.0", views=None):
     acc = accessors or [{"bufferView": 0, "componentType": 5126, "type": "VEC3", "count": 3}]
-    doc = {"asset": {"version": version}, "buffers": buffers,
-           "bufferViews": views or [{"buffer": 0, "byteLength": 36}], "accessors": acc,
-           "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}]}
+    doc = {
+        "asset": {"version": version},
+        "buffers": buffers,
+        "bufferViews": views or [{"buffer": 0, "byteLength": 36}],
+        "accessors": acc,
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}],
+    }
     return json.dumps(doc).encode()
 
 
@@ -71,43 +80,91 @@ CASES = [
     ("obj only points", "m.obj", TRI, ["0 faces", "only points"]),
     ("obj only degenerate faces", "m.obj", "v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n", ["degenerate"]),
     ("obj mixed reference layouts", "m.obj", TRI + "vt 0 0\nf 1/1 2 3\n", ["layout"]),
-    ("ply ascii lying about 3e7 vertices", "m.ply",
-     "ply\nformat ascii 1.0\nelement vertex 30000000\nproperty float x\nproperty float y\nproperty float z\n"
-     "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n", ["30000000", "truncated"]),
-    ("ply binary claiming 1e9 vertices", "m.ply", _ply_binary(10 ** 9, 1), ["1000000000", "bytes"]),
+    (
+        "ply ascii lying about 3e7 vertices",
+        "m.ply",
+        "ply\nformat ascii 1.0\nelement vertex 30000000\nproperty float x\nproperty float y\nproperty float z\n"
+        "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n",
+        ["30000000", "truncated"],
+    ),
+    ("ply binary claiming 1e9 vertices", "m.ply", _ply_binary(10**9, 1), ["1000000000", "bytes"]),
     ("ply unknown format", "m.ply", "ply\nformat foo 1.0\nelement vertex 0\nend_header\n", ["unknown format"]),
     ("ply without end_header", "m.ply", "ply\nformat ascii 1.0\nelement vertex 3\n", ["end_header"]),
     ("ply wrong magic", "m.ply", "plx\nformat ascii 1.0\nend_header\n", ["does not start with 'ply'"]),
     ("ply non-numeric count", "m.ply", "ply\nformat ascii 1.0\nelement vertex many\nend_header\n", ["COUNT"]),
-    ("ply bad property type", "m.ply", "ply\nformat ascii 1.0\nelement vertex 1\nproperty quad x\nend_header\n1\n",
-     ["bad property"]),
-    ("ply face past the vertices", "m.ply", _ply_binary(3, 1, [[0, 1, 7]], [[0, 0, 0], [1, 0, 0], [0, 1, 0]]),
-     ["face 1", "vertex 8", "3 vertices"]),
+    (
+        "ply bad property type",
+        "m.ply",
+        "ply\nformat ascii 1.0\nelement vertex 1\nproperty quad x\nend_header\n1\n",
+        ["bad property"],
+    ),
+    (
+        "ply face past the vertices",
+        "m.ply",
+        _ply_binary(3, 1, [[0, 1, 7]], [[0, 0, 0], [1, 0, 0], [0, 1, 0]]),
+        ["face 1", "vertex 8", "3 vertices"],
+    ),
     ("stl binary truncated", "m.stl", _stl_binary(100, [np.eye(3)] * 3), ["100 triangles", "truncated"]),
     ("stl binary with data past its count", "m.stl", _stl_binary(1, [np.eye(3)] * 3), ["extra data"]),
-    ("stl ascii without endsolid", "m.stl", "solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\n",
-     ["endsolid", "truncated"]),
-    ("stl ascii facet short of vertices", "m.stl", "solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\n"
-     "vertex 1 0 0\nendloop\nendfacet\nendsolid x\n", ["3 per facet"]),
+    (
+        "stl ascii without endsolid",
+        "m.stl",
+        "solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\n",
+        ["endsolid", "truncated"],
+    ),
+    (
+        "stl ascii facet short of vertices",
+        "m.stl",
+        "solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nendloop\nendfacet\nendsolid x\n",
+        ["3 per facet"],
+    ),
     ("stl too short", "m.stl", "abc", ["not an STL"]),
     ("off lying counts", "m.off", "OFF\n100000 100000 0\n0 0 0\n", ["100000", "truncated"]),
     ("off without header", "m.off", "3 1 0\n0 0 0\n", ["not an OFF"]),
     ("glb bad magic", "m.glb", b"GLTF" + b"\0" * 40, ["magic"]),
-    ("glb json runs past the file", "m.glb", _glb(b'{"asset":{"version":"2.0"}}', declared_json=500),
-     ["runs past the end"]),
-    ("gltf uri up and out", "m.gltf", _gltf([{"uri": "../../secret.bin", "byteLength": 36}]),
-     ["leaves the asset folder"]),
+    (
+        "glb json runs past the file",
+        "m.glb",
+        _glb(b'{"asset":{"version":"2.0"}}', declared_json=500),
+        ["runs past the end"],
+    ),
+    (
+        "gltf uri up and out",
+        "m.gltf",
+        _gltf([{"uri": "../../secret.bin", "byteLength": 36}]),
+        ["leaves the asset folder"],
+    ),
     ("gltf absolute uri", "m.gltf", _gltf([{"uri": "/etc/passwd", "byteLength": 36}]), ["absolute"]),
-    ("gltf data uri without comma", "m.gltf", _gltf([{"uri": "data:application/octet-stream;base64",
-                                                      "byteLength": 36}]), ["no ','"]),
-    ("gltf data uri not base64", "m.gltf", _gltf([{"uri": "data:application/octet-stream," + TRI_B64,
-                                                   "byteLength": 36}]), ["not base64"]),
-    ("gltf accessor past its buffer", "m.gltf", _gltf(
-        [{"uri": "data:application/octet-stream;base64," + TRI_B64, "byteLength": 36}],
-        [{"bufferView": 0, "componentType": 5126, "type": "VEC3", "count": 3000}]), ["accessors[0]", "needs"]),
-    ("gltf huge accessor without a buffer", "m.gltf", _gltf(
-        [{"uri": "data:application/octet-stream;base64," + TRI_B64, "byteLength": 36}],
-        [{"componentType": 5126, "type": "VEC3", "count": 10 ** 12}]), ["no bufferView"]),
+    (
+        "gltf data uri without comma",
+        "m.gltf",
+        _gltf([{"uri": "data:application/octet-stream;base64", "byteLength": 36}]),
+        ["no ','"],
+    ),
+    (
+        "gltf data uri not base64",
+        "m.gltf",
+        _gltf([{"uri": "data:application/octet-stream," + TRI_B64, "byteLength": 36}]),
+        ["not base64"],
+    ),
+    (
+        "gltf accessor past its buffer",
+        "m.gltf",
+        _gltf(
+            [{"uri": "data:application/octet-stream;base64," + TRI_B64, "byteLength": 36}],
+            [{"bufferView": 0, "componentType": 5126, "type": "VEC3", "count": 3000}],
+        ),
+        ["accessors[0]", "needs"],
+    ),
+    (
+        "gltf huge accessor without a buffer",
+        "m.gltf",
+        _gltf(
+            [{"uri": "data:application/octet-stream;base64," + TRI_B64, "byteLength": 36}],
+            [{"componentType": 5126, "type": "VEC3", "count": 10**12}],
+        ),
+        ["no bufferView"],
+    ),
     ("gltf version 1", "m.gltf", _gltf([], version="1.0"), ["2.x"]),
     ("gltf json garbage", "m.gltf", b'{"asset": ', ["bad glTF JSON"]),
     ("unsupported extension", "m.fbx", "whatever", ["unsupported"]),
@@ -135,22 +192,43 @@ def test_hostile_high_poly(tmp_path, capsys, name, fname, content, words):
 
 
 QUAD = "v -1 -1 0\nv 1 -1 0\nv 1 1 0\nv -1 1 0\n"
-ASCII_STL = ("solid part\n" + "".join(
-    f"facet normal 0 0 1\nouter loop\n{''.join(f'vertex {x} {y} 0 ' + chr(10) for x, y in tri)}endloop\nendfacet\n"
-    for tri in (((-1, -1), (1, -1), (1, 1)), ((-1, -1), (1, 1), (-1, 1)))) + "endsolid part\n")
+ASCII_STL = (
+    "solid part\n"
+    + "".join(
+        f"facet normal 0 0 1\nouter loop\n{''.join(f'vertex {x} {y} 0 ' + chr(10) for x, y in tri)}endloop\nendfacet\n"
+        for tri in (((-1, -1), (1, -1), (1, 1)), ((-1, -1), (1, 1), (-1, 1)))
+    )
+    + "endsolid part\n"
+)
 VALID = [
-    ("obj quads, groups, materials, continuation, relative indices", "m.obj",
-     "mtllib m.mtl\no a\ng b\nusemtl x\n" + QUAD + "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n"
-     "f -4/-4 -3/-3 \\\n -2/-2 -1/-1\ng c\n", 2),
+    (
+        "obj quads, groups, materials, continuation, relative indices",
+        "m.obj",
+        "mtllib m.mtl\no a\ng b\nusemtl x\n" + QUAD + "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n"
+        "f -4/-4 -3/-3 \\\n -2/-2 -1/-1\ng c\n",
+        2,
+    ),
     ("obj crlf line ends", "m.obj", (QUAD + "f 1 2 3\nf 1 3 4\n").replace("\n", "\r\n"), 2),
-    ("binary stl whose header says solid", "m.stl",
-     b"solid exported by a CAD tool".ljust(80, b" ") + struct.pack("<I", 2)
-     + b"".join(struct.pack("<12fH", 0, 0, 1, *t, 0) for t in (
-         (-1, -1, 0, 1, -1, 0, 1, 1, 0), (-1, -1, 0, 1, 1, 0, -1, 1, 0))), 2),
+    (
+        "binary stl whose header says solid",
+        "m.stl",
+        b"solid exported by a CAD tool".ljust(80, b" ")
+        + struct.pack("<I", 2)
+        + b"".join(
+            struct.pack("<12fH", 0, 0, 1, *t, 0)
+            for t in ((-1, -1, 0, 1, -1, 0, 1, 1, 0), (-1, -1, 0, 1, 1, 0, -1, 1, 0))
+        ),
+        2,
+    ),
     ("ascii stl", "m.stl", ASCII_STL, 2),
-    ("ascii ply", "m.ply", "ply\nformat ascii 1.0\ncomment made by hand\nelement vertex 4\nproperty float x\n"
-     "property float y\nproperty float z\nelement face 2\nproperty list uchar int vertex_indices\nend_header\n"
-     "-1 -1 0\n1 -1 0\n1 1 0\n-1 1 0\n3 0 1 2\n3 0 2 3\n", 2),
+    (
+        "ascii ply",
+        "m.ply",
+        "ply\nformat ascii 1.0\ncomment made by hand\nelement vertex 4\nproperty float x\n"
+        "property float y\nproperty float z\nelement face 2\nproperty list uchar int vertex_indices\nend_header\n"
+        "-1 -1 0\n1 -1 0\n1 1 0\n-1 1 0\n3 0 1 2\n3 0 2 3\n",
+        2,
+    ),
     ("off with counts on its first line", "m.off", "OFF 4 2 0\n-1 -1 0\n1 -1 0\n1 1 0\n-1 1 0\n3 0 1 2\n3 0 2 3\n", 2),
 ]
 
@@ -200,8 +278,7 @@ def test_latin1_obj_still_bakes(tmp_path, capsys):
     write_obj(tmp_path / "in" / "low1.obj", p, f, uv)
     data = (tmp_path / "in" / "low1.obj").read_bytes()
     (tmp_path / "in" / "low1.obj").write_bytes("# caf\xe9 cr\xe8me\n".encode("latin-1") + data)
-    code, _, err = run(["bake", high, "--low", tmp_path / "in" / "low1.obj", "--out", tmp_path / "out", *TINY],
-                       capsys)
+    code, _, err = run(["bake", high, "--low", tmp_path / "in" / "low1.obj", "--out", tmp_path / "out", *TINY], capsys)
     assert code == 0, err
 
 
@@ -215,8 +292,7 @@ def test_valid_gltf_bakes_through_our_reader(tmp_path, capsys):
     write_glb(tmp_path / "in" / "low.glb", p, n, uv, t, f)
     mesh = load_mesh(tmp_path / "in" / "low.glb")
     assert np.allclose(mesh.positions, p) and np.allclose(mesh.uvs, uv) and np.allclose(mesh.normals, n)
-    code, _, err = run(["bake", high, "--low", tmp_path / "in" / "low.glb", "--out", tmp_path / "out", *TINY],
-                       capsys)
+    code, _, err = run(["bake", high, "--low", tmp_path / "in" / "low.glb", "--out", tmp_path / "out", *TINY], capsys)
     assert code == 0, err
 
 
@@ -258,9 +334,11 @@ def _mutate(data, edits, cut):
 
 
 @FUZZ
-@given(ext=st.sampled_from([".obj", ".ply", ".stl", ".off", ".glb"]),
-       edits=st.lists(st.tuples(st.integers(0, 1 << 20), st.integers(0, 255)), max_size=6),
-       cut=st.one_of(st.just(1.0), st.floats(0.05, 1.0)))
+@given(
+    ext=st.sampled_from([".obj", ".ply", ".stl", ".off", ".glb"]),
+    edits=st.lists(st.tuples(st.integers(0, 1 << 20), st.integers(0, 255)), max_size=6),
+    cut=st.one_of(st.just(1.0), st.floats(0.05, 1.0)),
+)
 def test_fuzz_mesh_readers_return_a_mesh_or_a_user_error(tmp_path_factory, seeds, ext, edits, cut):
     path = tmp_path_factory.mktemp("fuzz") / f"m{ext}"
     path.write_bytes(_mutate(seeds[ext], edits, cut))
@@ -284,8 +362,10 @@ def test_fuzz_random_bytes_are_refused_cleanly(tmp_path_factory, data, ext):
 
 
 @FUZZ
-@given(edits=st.lists(st.tuples(st.integers(0, 1 << 16), st.integers(0, 255)), min_size=1, max_size=8),
-       cut=st.floats(0.1, 1.0))
+@given(
+    edits=st.lists(st.tuples(st.integers(0, 1 << 16), st.integers(0, 255)), min_size=1, max_size=8),
+    cut=st.floats(0.1, 1.0),
+)
 def test_fuzz_glb_reader(tmp_path_factory, seeds, edits, cut):
     from pipeline.asset.gltf import read_glb
 

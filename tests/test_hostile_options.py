@@ -73,10 +73,18 @@ def test_render_and_compare_share_the_angle_rule(asset, tmp_path, capsys):
 @pytest.mark.parametrize("case", ["folder", "empty", "missing folder", "under a file"])
 def test_render_out_paths(asset, tmp_path, capsys, case):
     (tmp_path / "file.txt").write_text("x")
-    target = {"folder": tmp_path, "empty": "", "missing folder": tmp_path / "nope" / "r.png",
-              "under a file": tmp_path / "file.txt" / "r.png"}[case]
-    words = {"folder": ["is a folder", "render.png"], "empty": ["--out is empty"],
-             "missing folder": ["output folder does not exist"], "under a file": ["does not exist"]}[case]
+    target = {
+        "folder": tmp_path,
+        "empty": "",
+        "missing folder": tmp_path / "nope" / "r.png",
+        "under a file": tmp_path / "file.txt" / "r.png",
+    }[case]
+    words = {
+        "folder": ["is a folder", "render.png"],
+        "empty": ["--out is empty"],
+        "missing folder": ["output folder does not exist"],
+        "under a file": ["does not exist"],
+    }[case]
     before = snapshot(tmp_path)
     code, _, err = run(["render", asset, "--out", target, "--size", "16"], capsys)
     assert_one_error(code, err, *words)
@@ -87,8 +95,11 @@ def test_render_out_paths(asset, tmp_path, capsys, case):
 def test_compare_out_paths(asset, tmp_path, capsys, case):
     (tmp_path / "file.txt").write_text("x")
     target = {"existing file": tmp_path / "file.txt", "under a file": tmp_path / "file.txt" / "c", "empty": ""}[case]
-    words = {"existing file": ["exists and is not a folder"], "under a file": ["which is a file"],
-             "empty": ["--out is empty"]}[case]
+    words = {
+        "existing file": ["exists and is not a folder"],
+        "under a file": ["which is a file"],
+        "empty": ["--out is empty"],
+    }[case]
     before = snapshot(tmp_path)
     code, _, err = run(["compare", asset, "--out", target], capsys)
     assert_one_error(code, err, *words)
@@ -172,8 +183,9 @@ def test_view_tk_without_its_toolkit(asset, capsys, monkeypatch):
     assert_one_error(code, err, "pip install pyopengltk")
 
 
-@pytest.mark.parametrize("display, words", [(None, ["no display", "parallax render"]),
-                                            (":77", ["DISPLAY=':77'", "no X server"])])
+@pytest.mark.parametrize(
+    "display, words", [(None, ["no display", "parallax render"]), (":77", ["DISPLAY=':77'", "no X server"])]
+)
 def test_view_without_a_reachable_display(asset, capsys, monkeypatch, display, words):
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     if display is None:
@@ -215,8 +227,9 @@ def test_an_unexpected_error_is_one_line_and_a_traceback_only_on_request(tmp_pat
     code = cli.main(argv)
     err = capsys.readouterr().err
     assert code == 2
-    assert err.strip().splitlines()[-1] == ("error: unexpected RuntimeError: boom second line "
-                                            "(rerun with --debug for the traceback)")
+    assert err.strip().splitlines()[-1] == (
+        "error: unexpected RuntimeError: boom second line (rerun with --debug for the traceback)"
+    )
     assert ("Traceback" in err) == bool(debug)
 
 
@@ -242,9 +255,11 @@ def test_a_closed_pipe_is_quiet(tmp_path):
     """``parallax ... | head``: the reader leaves; no traceback, the SIGPIPE exit status."""
     from helpers.hostile import cli_process
 
-    prelude = ("import parallax.check_commands as cc\n"
-               "def _talk(args):\n    import sys\n    for i in range(100000):\n        print('row', i)\n"
-               "cc.run_diff_command = _talk\n")
+    prelude = (
+        "import parallax.check_commands as cc\n"
+        "def _talk(args):\n    import sys\n    for i in range(100000):\n        print('row', i)\n"
+        "cc.run_diff_command = _talk\n"
+    )
     proc = cli_process(["diff", tmp_path, tmp_path], prelude=prelude)
     proc.stdout.readline()
     proc.stdout.close()

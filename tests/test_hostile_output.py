@@ -209,8 +209,9 @@ def test_two_bakes_into_one_out_at_once(tmp_path):
     manifest = asset_is_complete(out)
     assert manifest["name"] in ("run0", "run1")
     names = sorted(os.listdir(out))
-    assert names == sorted(["asset.json", f"{manifest['name']}.glb"] +
-                           [e["path"] for k, e in manifest["files"].items() if k != "mesh"])
+    assert names == sorted(
+        ["asset.json", f"{manifest['name']}.glb"] + [e["path"] for k, e in manifest["files"].items() if k != "mesh"]
+    )
     assert stage_leftovers(tmp_path) == []
 
 

@@ -50,8 +50,23 @@ def _hostile(baked, tmp_path, how):
 COMMANDS = {
     "check": lambda a, o: ["check", a, "-q"],
     "render": lambda a, o: ["render", a, "--out", o / "r.png", "--size", "16"],
-    "compare": lambda a, o: ["compare", a, "--out", o / "cmp", "--size", "16", "--frames", "0", "--grid", "8",
-                             "--angles", "0", "--techniques", "pom", "--quiet"],
+    "compare": lambda a, o: [
+        "compare",
+        a,
+        "--out",
+        o / "cmp",
+        "--size",
+        "16",
+        "--frames",
+        "0",
+        "--grid",
+        "8",
+        "--angles",
+        "0",
+        "--techniques",
+        "pom",
+        "--quiet",
+    ],
     "diff": lambda a, o: ["diff", a.parent.parent / "clean", a, "-q"],
 }
 

@@ -73,8 +73,9 @@ def project(tmp_path, capsys):
 def _start(project, prelude, tmp_path):
     high, low, out = project
     mark = tmp_path / "mark"
-    proc = cli_process(["bake", high, "--low", low, "--out", out, "--name", "new", *TINY], prelude=prelude,
-                       env={"MARK": str(mark)})
+    proc = cli_process(
+        ["bake", high, "--low", low, "--out", out, "--name", "new", *TINY], prelude=prelude, env={"MARK": str(mark)}
+    )
     deadline = time.monotonic() + 60
     while not mark.exists():
         assert proc.poll() is None, proc.communicate()
@@ -112,8 +113,9 @@ def test_sigkill_while_writing_leaves_a_stage_the_next_bake_removes(project, tmp
     _old_intact(out, before)
     left = stage_leftovers(out.parent)
     assert len(left) == 1 and os.path.exists(out.parent / left[0] / output.LOCK_NAME)
-    code, printed, err = run(["bake", high, "--low", low, "--out", out, "--name", "again", "--resolution", "32"],
-                             capsys)
+    code, printed, err = run(
+        ["bake", high, "--low", low, "--out", out, "--name", "again", "--resolution", "32"], capsys
+    )
     assert code == 0, err
     assert "removed the unfinished bake" in printed
     assert stage_leftovers(out.parent) == []
@@ -150,8 +152,7 @@ def test_sigkill_just_after_the_exchange_restores_the_users_folder(project, tmp_
 
 def test_a_signal_during_the_swap_waits_until_it_is_done(project, tmp_path):
     high, low, out = project
-    proc = cli_process(["bake", high, "--low", low, "--out", out, "--name", "new", *TINY],
-                       prelude=SIGNAL_DURING_SWAP)
+    proc = cli_process(["bake", high, "--low", low, "--out", out, "--name", "new", *TINY], prelude=SIGNAL_DURING_SWAP)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 143, err
     assert "Traceback" not in err
@@ -168,8 +169,9 @@ def _fake_asset(folder, name="x"):
 
     folder.mkdir(parents=True)
     (folder / f"{name}.glb").write_bytes(b"glb")
-    (folder / "asset.json").write_text(json.dumps({"schema": "parallax-asset", "mesh": f"{name}.glb",
-                                                   "files": {"mesh": {"path": f"{name}.glb"}}}))
+    (folder / "asset.json").write_text(
+        json.dumps({"schema": "parallax-asset", "mesh": f"{name}.glb", "files": {"mesh": {"path": f"{name}.glb"}}})
+    )
     return folder
 
 

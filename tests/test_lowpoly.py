@@ -61,8 +61,24 @@ def test_cli_decimator_fast(tmp_path):
     high = tmp_path / "high.ply"
     write_ply(high, v.astype(np.float32), f)
     out = tmp_path / "asset"
-    assert main(["bake", str(high), "--target-faces", "300", "--decimator", "fast", "--out", str(out),
-                 "--resolution", "64", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "bake",
+                str(high),
+                "--target-faces",
+                "300",
+                "--decimator",
+                "fast",
+                "--out",
+                str(out),
+                "--resolution",
+                "64",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     manifest = json.loads((out / "asset.json").read_text())
     assert manifest["config"]["decimator"] == "fast"
     assert manifest["inputs"]["low"]["decimator"] == "fast"

@@ -21,7 +21,7 @@ def relief(n=N):
 
 def cone(h, r0, c0, radius, height):
     """Add a cone (linear slopes) of ``radius`` texels rising ``height`` at (r0, c0); its texels."""
-    r, c = np.mgrid[0:h.shape[0], 0:h.shape[1]]
+    r, c = np.mgrid[0 : h.shape[0], 0 : h.shape[1]]
     d = np.hypot(r - r0, c - c0)
     inside = d < radius
     h[inside] += (height * (1 - d / radius))[inside]
@@ -110,12 +110,43 @@ def test_rejected_are_hits_only():
 
 def sphere_mesh(subdiv=3):
     """An icosphere of radius 1 (outward CCW faces)."""
-    t = (1 + 5 ** 0.5) / 2
-    v = [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t], [0, -1, -t], [0, 1, -t],
-         [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]]
-    f = [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2],
-         [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11],
-         [6, 2, 10], [8, 6, 7], [9, 8, 1]]
+    t = (1 + 5**0.5) / 2
+    v = [
+        [-1, t, 0],
+        [1, t, 0],
+        [-1, -t, 0],
+        [1, -t, 0],
+        [0, -1, t],
+        [0, 1, t],
+        [0, -1, -t],
+        [0, 1, -t],
+        [t, 0, -1],
+        [t, 0, 1],
+        [-t, 0, -1],
+        [-t, 0, 1],
+    ]
+    f = [
+        [0, 11, 5],
+        [0, 5, 1],
+        [0, 1, 7],
+        [0, 7, 10],
+        [0, 10, 11],
+        [1, 5, 9],
+        [5, 11, 4],
+        [11, 10, 2],
+        [10, 7, 6],
+        [7, 1, 8],
+        [3, 9, 4],
+        [3, 4, 2],
+        [3, 2, 6],
+        [3, 6, 8],
+        [3, 8, 9],
+        [4, 9, 5],
+        [2, 4, 11],
+        [6, 2, 10],
+        [8, 6, 7],
+        [9, 8, 1],
+    ]
     v = np.array(v, float)
     v /= np.linalg.norm(v, axis=1, keepdims=True)
     f = np.array(f)
@@ -125,9 +156,15 @@ def sphere_mesh(subdiv=3):
         mid = v[uniq].mean(axis=1)
         mid /= np.linalg.norm(mid, axis=1, keepdims=True)
         m = len(f)
-        a, b, c = (inv[:m] + len(v), inv[m:2 * m] + len(v), inv[2 * m:] + len(v))
-        f = np.concatenate([np.stack([f[:, 0], a, c], 1), np.stack([f[:, 1], b, a], 1),
-                            np.stack([f[:, 2], c, b], 1), np.stack([a, b, c], 1)])
+        a, b, c = (inv[:m] + len(v), inv[m : 2 * m] + len(v), inv[2 * m :] + len(v))
+        f = np.concatenate(
+            [
+                np.stack([f[:, 0], a, c], 1),
+                np.stack([f[:, 1], b, a], 1),
+                np.stack([f[:, 2], c, b], 1),
+                np.stack([a, b, c], 1),
+            ]
+        )
         v = np.concatenate([v, mid])
     return v, f
 

@@ -21,7 +21,7 @@ def _masks():
     grid = np.zeros((120, 90), bool)
     grid[::6, ::4] = True
     yield "lattice", grid
-    checker = (np.add.outer(np.arange(50), np.arange(70)) % 7 == 0)
+    checker = np.add.outer(np.arange(50), np.arange(70)) % 7 == 0
     yield "diagonals", checker
     disc = np.hypot(*np.mgrid[-60:61, -60:61]) < 30.5
     yield "ring", disc & ~(np.hypot(*np.mgrid[-60:61, -60:61]) < 20.5)

@@ -34,8 +34,12 @@ def interlaced_png(samples, bits):
             rows = sub.astype(dtype).reshape(sub.shape[0], -1).view(np.uint8)
             raw += np.hstack([np.zeros((len(rows), 1), np.uint8), rows]).tobytes()
     color = {1: 0, 2: 4, 3: 2, 4: 6}[c]
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, bits, color, 0, 0, 1))
-            + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b""))
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, bits, color, 0, 0, 1))
+        + chunk(b"IDAT", zlib.compress(raw))
+        + chunk(b"IEND", b"")
+    )
 
 
 def filtered_png(samples, bits, kinds):
@@ -55,8 +59,12 @@ def filtered_png(samples, bits, kinds):
     lines = np.stack([(raw[y] - np.broadcast_to(predict[k], raw.shape)[y]) & 0xFF for y, k in enumerate(kind)])
     data = np.hstack([kind[:, None], lines]).astype(np.uint8).tobytes()
     color = {1: 0, 2: 4, 3: 2, 4: 6}[c]
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, bits, color, 0, 0, 0))
-            + chunk(b"IDAT", zlib.compress(data)) + chunk(b"IEND", b""))
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, bits, color, 0, 0, 0))
+        + chunk(b"IDAT", zlib.compress(data))
+        + chunk(b"IEND", b"")
+    )
 
 
 def assert_same_as_oiio(path):
@@ -84,16 +92,29 @@ def test_openimageio_written_files_decode_exactly(tmp_path, channels, bits):
     assert_same_as_oiio(path)
 
 
-@pytest.mark.parametrize("mode, options", [
-    ("RGB", {}), ("RGBA", {}), ("L", {}), ("LA", {}), ("P", {}), ("1", {}),
-    ("P", {"transparency": 3}), ("L", {"transparency": 17}), ("RGB", {"transparency": (1, 2, 3)}),
-])
+@pytest.mark.parametrize(
+    "mode, options",
+    [
+        ("RGB", {}),
+        ("RGBA", {}),
+        ("L", {}),
+        ("LA", {}),
+        ("P", {}),
+        ("1", {}),
+        ("P", {"transparency": 3}),
+        ("L", {"transparency": 17}),
+        ("RGB", {"transparency": (1, 2, 3)}),
+    ],
+)
 def test_pillow_files_with_adaptive_filters_palettes_and_transparency_decode_exactly(tmp_path, mode, options):
     rng = np.random.default_rng(7)
     # running sums: smooth rows, so Pillow's adaptive filtering picks AVERAGE and PAETH rows too
     rgb = np.cumsum(rng.integers(0, 40, (64, 80, 3)), axis=1).astype(np.uint8)
-    image = Image.fromarray(np.dstack([rgb, rgb[:, :, :1]]), "RGBA") if mode == "RGBA" else \
-        Image.fromarray(rgb).convert(mode)
+    image = (
+        Image.fromarray(np.dstack([rgb, rgb[:, :, :1]]), "RGBA")
+        if mode == "RGBA"
+        else Image.fromarray(rgb).convert(mode)
+    )
     path = tmp_path / "p.png"
     image.save(path, **options)
     lines = zlib.decompress(b"".join(_idat(path.read_bytes())))
@@ -107,9 +128,9 @@ def test_pillow_files_with_adaptive_filters_palettes_and_transparency_decode_exa
 def _idat(data):
     pos, out = 8, []
     while pos < len(data):
-        length, kind = struct.unpack(">I4s", data[pos:pos + 8])
+        length, kind = struct.unpack(">I4s", data[pos : pos + 8])
         if kind == b"IDAT":
-            out.append(data[pos + 8:pos + 8 + length])
+            out.append(data[pos + 8 : pos + 8 + length])
         pos += 12 + length
     return out
 
@@ -137,8 +158,11 @@ def test_damaged_and_foreign_bytes_are_user_errors(tmp_path):
     path = tmp_path / "d.png"
     write_png(path, np.full((8, 8, 3), 0.5, np.float32), 8)
     data = path.read_bytes()
-    for bad, words in ((data[:40], "truncated"), (data[:30] + bytes([data[30] ^ 1]) + data[31:], "CRC"),
-                       (b"\xff\xd8\xff\xe0 jpeg", "not a PNG")):
+    for bad, words in (
+        (data[:40], "truncated"),
+        (data[:30] + bytes([data[30] ^ 1]) + data[31:], "CRC"),
+        (b"\xff\xd8\xff\xe0 jpeg", "not a PNG"),
+    ):
         with pytest.raises(UserError, match=words) as err:
             decode_png(bad, "mesh.glb: normalTexture")
         assert err.value.path == "mesh.glb: normalTexture"

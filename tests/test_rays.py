@@ -33,7 +33,7 @@ def scene_and_rays():
 def test_compiled_kernel_matches_ctypes_path(scene_and_rays, grouped, threads):
     scene, o, d, tfar = scene_and_rays
     scene.batch = 1024  # several batches, split among threads
-    groups = np.repeat(np.arange(len(o) // 37 + 1), 37)[:len(o)] if grouped else None
+    groups = np.repeat(np.arange(len(o) // 37 + 1), 37)[: len(o)] if grouped else None
     kernel = rays._compiled_kernel()
     a = scene._intersect_compiled(kernel, o.T, d.T, tfar, groups, threads)
     b = scene._intersect_python(o.T, d.T, tfar, groups, threads)

@@ -41,8 +41,9 @@ def _setup(seed, cage, facing):
         cage_p[2] = lp[2]  # a cage point on the low surface
     scene = RayScene(hv, hf, threads=1)
     face_n = face_cross(hv, hf).astype(np.float32) if facing else None
-    shader = SampleShader(low, cage_p, hf, smooth_normals(hv, hf).astype(np.float32), scene, 0.2, 0.15,
-                          face_n, -1.0 if seed == 2 else 1.0)  # -1: every hit faces away
+    shader = SampleShader(
+        low, cage_p, hf, smooth_normals(hv, hf).astype(np.float32), scene, 0.2, 0.15, face_n, -1.0 if seed == 2 else 1.0
+    )  # -1: every hit faces away
     s = 4000
     face = rng.integers(0, len(lf), s).astype(np.int64)
     bary = rng.dirichlet([1, 1, 1], s).astype(np.float32)

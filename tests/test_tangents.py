@@ -99,7 +99,7 @@ def test_uv_sphere_tangents_point_east():
     mesh = uv_sphere(n_lon=n_lon, n_lat=n_lat)
     result = generate_tangents(*mesh)
     assert_valid_frames(result)
-    assert len(result.positions) == len(mesh.positions)           # no sign conflicts: no splits
+    assert len(result.positions) == len(mesh.positions)  # no sign conflicts: no splits
     assert (result.tangents[:, 3] == 1).all()
     phi = 2 * np.pi * mesh.uvs[:, 0]
     east = np.column_stack([-np.sin(phi), np.cos(phi), np.zeros_like(phi)])
@@ -153,7 +153,7 @@ def test_degenerate_uvs_and_normals_give_no_nan():
 
     # one UV-degenerate triangle beside a good one: shared vertices keep the good triangle's frame
     uvs = mesh.uvs.copy()
-    uvs[3] = uvs[2]                                     # (0, 2, 3) has zero UV area
+    uvs[3] = uvs[2]  # (0, 2, 3) has zero UV area
     partial = generate_tangents(mesh.positions, mesh.normals, uvs, mesh.faces)
     assert_valid_frames(partial)
     np.testing.assert_allclose(partial.tangents[[0, 1, 2], :3], np.tile([1, 0, 0], (3, 1)), atol=1e-7)
@@ -189,7 +189,7 @@ def test_agrees_with_blender_mikktspace_on_normal_tangent_mirror_test():
     result = generate_tangents(prim.positions, prim.normals, prim.uvs, prim.faces)
     assert_valid_frames(result)
     n = len(prim.positions)
-    assert len(result.positions) == n                    # the file's vertices already split by sign
+    assert len(result.positions) == n  # the file's vertices already split by sign
     error = angles_deg(result.tangents[:n, :3], prim.tangents[:, :3])
     # measured: p50 0.00008, p99 0.0017, max 0.0029 degrees (float32 rounding); all 2770 signs agree
     assert np.percentile(error, 50) < 0.001

@@ -17,8 +17,9 @@ from viewer.techniques import TECHNIQUES
 @pytest.fixture
 def window(tmp_path):
     scene = plane_scene(bumps_texture_set(64, 3, 0.08), 0.08)
-    config = window_config_instance(window_class(scene, "relief", screenshot_dir=str(tmp_path)),
-                                    window="headless", size=(200, 150))
+    config = window_config_instance(
+        window_class(scene, "relief", screenshot_dir=str(tmp_path)), window="headless", size=(200, 150)
+    )
     yield config
     config.renderer.release()
     config.wnd.destroy()

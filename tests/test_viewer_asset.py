@@ -63,10 +63,17 @@ def test_asset_in_other_object_units_displaces_in_object_units(gl_ctx, tmp_path)
     rb, ru = Renderer(gl_ctx, big), Renderer(gl_ctx, unit, displaced_grid=128)
     rw = Renderer(gl_ctx, dataclasses.replace(big, uv_per_object_unit=1.0))  # displacement 3x too small
     try:
-        scores = {name: ssim(render_offscreen(rb, name, far, (96, 96), settings),
-                             render_offscreen(ru, name, near, (96, 96), settings)) for name in ("displaced", "relief")}
-        wrong = ssim(render_offscreen(rw, "displaced", far, (96, 96), settings),
-                     render_offscreen(ru, "displaced", near, (96, 96), settings))
+        scores = {
+            name: ssim(
+                render_offscreen(rb, name, far, (96, 96), settings),
+                render_offscreen(ru, name, near, (96, 96), settings),
+            )
+            for name in ("displaced", "relief")
+        }
+        wrong = ssim(
+            render_offscreen(rw, "displaced", far, (96, 96), settings),
+            render_offscreen(ru, "displaced", near, (96, 96), settings),
+        )
     finally:
         for r in (rb, ru, rw):
             r.release()

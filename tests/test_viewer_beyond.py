@@ -26,17 +26,26 @@ def luminance(color):
 
 
 def bevy_set():
-    return load_texture_set(**{key: texture_file("bevy-parallax_example", f"cube_{name}.png")
-                               for key, name in (("albedo", "color"), ("normal", "normal"), ("depth", "depth"))})
+    return load_texture_set(
+        **{
+            key: texture_file("bevy-parallax_example", f"cube_{name}.png")
+            for key, name in (("albedo", "color"), ("normal", "normal"), ("depth", "depth"))
+        }
+    )
 
 
 def godot_bricks():
     """Godot's brick set (1000², +Y green, depth): bricks with deep mortar grooves."""
-    return load_texture_set(**{key: texture_file("godot-material_testers", f"texture_bricks{suffix}.jpg")
-                               for key, suffix in (("albedo", ""), ("normal", "_normal"), ("depth", "_depth"))})
+    return load_texture_set(
+        **{
+            key: texture_file("godot-material_testers", f"texture_bricks{suffix}.jpg")
+            for key, suffix in (("albedo", ""), ("normal", "_normal"), ("depth", "_depth"))
+        }
+    )
 
 
 # --- every new path renders ----------------------------------------------------------------------
+
 
 def test_new_techniques_and_toggles_render_without_gl_errors(gl_ctx):
     scene = plane_scene(bumps_texture_set(64, 3, 0.08), 0.08)
@@ -47,8 +56,12 @@ def test_new_techniques_and_toggles_render_without_gl_errors(gl_ctx):
         plain = {}
         for name in ("pom", "relief", "cone"):
             plain[name] = render_offscreen(renderer, name, camera, (64, 64), base)
-            for toggles in ({"shadows": True}, {"lod_fade": True}, {"depth_offset": True, "probe": "sphere"},
-                            {"shadows": True, "lod_fade": True, "depth_offset": True}):
+            for toggles in (
+                {"shadows": True},
+                {"lod_fade": True},
+                {"depth_offset": True, "probe": "sphere"},
+                {"shadows": True, "lod_fade": True, "depth_offset": True},
+            ):
                 result = render_offscreen(renderer, name, camera, (64, 64), base.replace(**toggles))
                 assert gl_ctx.error == "GL_NO_ERROR", (name, toggles)
                 assert result.coverage.mean() > 0.15 and result.color[result.coverage].mean() > 0.05, (name, toggles)
@@ -111,6 +124,7 @@ def test_lod_fade_golden(gl_ctx, golden, view):
 
 # --- relaxed cone step mapping: POM's error with at most half its samples -------------------------
 
+
 def test_cone_reaches_pom_error_with_less_than_half_its_samples(gl_ctx):
     """Bevy's parallax cube (348 x 348, real data) at 0, 30, 60, 75 degrees, 256 px: `cone` against
     `displaced` is at least as close as 32-layer POM (the default 8 .. 32 adaptive layers, and a
@@ -118,12 +132,25 @@ def test_cone_reaches_pom_error_with_less_than_half_its_samples(gl_ctx):
     for half; measured 0.31 .. 0.41 of adaptive POM, 0.10 .. 0.33 of fixed-32 POM)."""
     scene = plane_scene(bevy_set(), 0.1)
     rows, _ = compare_scene(gl_ctx, scene, angles=ANGLES, size=256, techniques=("pom", "cone"), frames=0)
-    fixed, _ = compare_scene(gl_ctx, scene, angles=ANGLES, size=256, techniques=("pom",), frames=0,
-                             settings=RenderSettings(min_layers=32, max_layers=32))
+    fixed, _ = compare_scene(
+        gl_ctx,
+        scene,
+        angles=ANGLES,
+        size=256,
+        techniques=("pom",),
+        frames=0,
+        settings=RenderSettings(min_layers=32, max_layers=32),
+    )
     by = {(r["technique"], r["angle"]): r for r in rows}
     by.update({("pom32", r["angle"]): r for r in fixed if r["technique"] == "pom"})
-    print("\n".join(f"{name:6s} {a:4.0f}  SSIM {by[name, a]['ssim']:.4f}  MAE {by[name, a]['mae']:.4f}  "
-                    f"samples/px {by[name, a]['samples_per_pixel']:.2f}" for a in ANGLES for name in ("pom", "pom32", "cone")))
+    print(
+        "\n".join(
+            f"{name:6s} {a:4.0f}  SSIM {by[name, a]['ssim']:.4f}  MAE {by[name, a]['mae']:.4f}  "
+            f"samples/px {by[name, a]['samples_per_pixel']:.2f}"
+            for a in ANGLES
+            for name in ("pom", "pom32", "cone")
+        )
+    )
     for angle in ANGLES:
         cone = by["cone", angle]
         for pom in (by["pom", angle], by["pom32", angle]):
@@ -172,8 +199,11 @@ def test_cone_texture_never_widens_the_baked_cone():
     y = rng.random(4000) * h - 0.5
     x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
     fx, fy = x - x0, y - y0
-    blend = sum(g[(y0 + dy) % h, (x0 + dx) % w] * (fx if dx else 1 - fx) * (fy if dy else 1 - fy)
-                for dy in (0, 1) for dx in (0, 1))
+    blend = sum(
+        g[(y0 + dy) % h, (x0 + dx) % w] * (fx if dx else 1 - fx) * (fy if dy else 1 - fy)
+        for dy in (0, 1)
+        for dx in (0, 1)
+    )
     nearest = e[np.rint(y).astype(int) % h, np.rint(x).astype(int) % w]
     assert np.all(blend <= nearest + 1e-6)
     assert np.all(e > 0) and e.max() <= 1.0
@@ -297,7 +327,9 @@ def test_shadows_darken_the_lee_of_the_domes(gl_ctx, dome_scene, name):
     shadowed = judged & (excess > soft + 0.05)
     lit = judged & (excess < -soft - 0.05)
     assert shadowed.sum() > 60 and lit.sum() > 1000  # the expectation itself: both regions exist
-    assert np.median(ratio[shadowed]) < 0.5 and (ratio[shadowed] < 0.7).mean() > 0.95, np.percentile(ratio[shadowed], [10, 50, 90])
+    assert np.median(ratio[shadowed]) < 0.5 and (ratio[shadowed] < 0.7).mean() > 0.95, np.percentile(
+        ratio[shadowed], [10, 50, 90]
+    )
     assert (ratio[lit] > 0.97).mean() > 0.95 and np.median(ratio[lit]) > 0.995
     if name != "displaced":
         assert on.mean_samples > off.mean_samples  # the shadow rays are counted
@@ -320,10 +352,13 @@ def test_shadows_bring_the_techniques_closer_to_the_shadow_mapped_reference(gl_c
             reference = render_offscreen(renderer, "displaced", camera, (160, 160), settings.replace(shadows=True))
             for name in ("pom", "relief", "cone"):
                 plain = image_metrics(render_offscreen(renderer, name, camera, (160, 160), settings), reference)
-                shadowed = image_metrics(render_offscreen(renderer, name, camera, (160, 160),
-                                                          settings.replace(shadows=True)), reference)
-                lines.append(f"{name:6s} {angle:3.0f}  SSIM {plain['ssim']:.3f} -> {shadowed['ssim']:.3f}  "
-                             f"MAE {plain['mae']:.4f} -> {shadowed['mae']:.4f}")
+                shadowed = image_metrics(
+                    render_offscreen(renderer, name, camera, (160, 160), settings.replace(shadows=True)), reference
+                )
+                lines.append(
+                    f"{name:6s} {angle:3.0f}  SSIM {plain['ssim']:.3f} -> {shadowed['ssim']:.3f}  "
+                    f"MAE {plain['mae']:.4f} -> {shadowed['mae']:.4f}"
+                )
                 assert shadowed["ssim"] > plain["ssim"] + 0.004 and shadowed["mae"] < plain["mae"], lines[-1]
     finally:
         renderer.release()
@@ -350,10 +385,19 @@ def test_shadow_penumbra_widens_with_softness_and_strength_scales(gl_ctx, dome_s
 
 # --- LOD fade ---------------------------------------------------------------------------------------
 
+
 def flicker(renderer, name, camera, settings, size=128, frames=5, step_deg=0.05):
     """Mean absolute change between frames while the camera orbits by ``step_deg`` per frame."""
-    images = [render_offscreen(renderer, name, dataclasses.replace(camera, azimuth_deg=camera.azimuth_deg + step_deg * k),
-                               (size, size), settings) for k in range(frames)]
+    images = [
+        render_offscreen(
+            renderer,
+            name,
+            dataclasses.replace(camera, azimuth_deg=camera.azimuth_deg + step_deg * k),
+            (size, size),
+            settings,
+        )
+        for k in range(frames)
+    ]
     change = np.abs(np.diff(np.stack([i.color for i in images]), axis=0)).mean(axis=(0, 3))
     return float(change[images[0].coverage].mean())
 
@@ -410,6 +454,7 @@ def test_lod_fade_stops_the_cone_shimmering_at_distance(gl_ctx):
 
 # --- pixel depth offset -----------------------------------------------------------------------------
 
+
 def probe_masks(gl_ctx, scene, names, angle=45.0, size=160):
     renderer = Renderer(gl_ctx, scene)
     camera = scene.camera(angle, 20.0, fit=True)
@@ -418,8 +463,9 @@ def probe_masks(gl_ctx, scene, names, angle=45.0, size=160):
         out = {"displaced": render_offscreen(renderer, "displaced", camera, (size, size), settings).probe}
         for name in names:
             out[name] = render_offscreen(renderer, name, camera, (size, size), settings).probe
-            out[name + "+pdo"] = render_offscreen(renderer, name, camera, (size, size),
-                                                  settings.replace(depth_offset=True)).probe
+            out[name + "+pdo"] = render_offscreen(
+                renderer, name, camera, (size, size), settings.replace(depth_offset=True)
+            ).probe
     finally:
         renderer.release()
     return out
@@ -445,8 +491,7 @@ def test_depth_offset_follows_the_relief(gl_ctx):
     reference (measured: 98 % of those pixels change, 2 % shown wrongly, mismatch down to 3-11 %)."""
     masks = probe_masks(gl_ctx, plane_scene(godot_bricks(), 0.1), ("pom", "relief", "cone"))
     ref = masks["displaced"]
-    print({k: int(v.sum()) for k, v in masks.items()},
-          {k: int((masks[k] ^ ref).sum()) for k in masks})
+    print({k: int(v.sum()) for k, v in masks.items()}, {k: int((masks[k] ^ ref).sum()) for k in masks})
     for name in ("pom", "relief", "cone"):
         plain, offset = masks[name], masks[name + "+pdo"]
         must_change = ref & ~plain  # the reference sees the sphere below the polygon, in a groove

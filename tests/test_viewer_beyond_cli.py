@@ -42,14 +42,43 @@ def test_render_and_compare_take_the_new_flags(gl_ctx, tmp_path, capsys):
     from viewer.procedural import write_texture_set
 
     files = write_texture_set(tmp_path / "set", domes_texture_set(96, 3, 0.35, 0.08))
-    common = ["--albedo", files["albedo"], "--normal", files["normal"], "--depth", files["depth"],
-              "--height-scale", "0.08", "--light-angle", "68"]
+    common = [
+        "--albedo",
+        files["albedo"],
+        "--normal",
+        files["normal"],
+        "--depth",
+        files["depth"],
+        "--height-scale",
+        "0.08",
+        "--light-angle",
+        "68",
+    ]
     images = {}
-    for label, extra in (("plain", []), ("shadows", ["--shadows", "--shadow-strength", "1"]),
-                         ("probe", ["--depth-offset", "--probe", "sphere", "--lod-fade"])):
+    for label, extra in (
+        ("plain", []),
+        ("shadows", ["--shadows", "--shadow-strength", "1"]),
+        ("probe", ["--depth-offset", "--probe", "sphere", "--lod-fade"]),
+    ):
         images[label] = tmp_path / f"{label}.png"
-        assert main(["render", *common, "--technique", "cone", "--size", "64", "--angle", "40",
-                     "--out", str(images[label]), *extra]) == 0
+        assert (
+            main(
+                [
+                    "render",
+                    *common,
+                    "--technique",
+                    "cone",
+                    "--size",
+                    "64",
+                    "--angle",
+                    "40",
+                    "--out",
+                    str(images[label]),
+                    *extra,
+                ]
+            )
+            == 0
+        )
     printed = capsys.readouterr().out
     assert "cone+shadows," in printed and "cone+lod-fade+depth-offset," in printed
     plain, shadowed, probe = (read_image(images[k]) for k in ("plain", "shadows", "probe"))
@@ -58,8 +87,29 @@ def test_render_and_compare_take_the_new_flags(gl_ctx, tmp_path, capsys):
     redder = probe[:, :, 0] - probe[:, :, 2] - (plain[:, :, 0] - plain[:, :, 2])
     assert (redder > 0.2).sum() > 20  # the red probe sphere shows
     out = tmp_path / "cmp"
-    assert main(["compare", *common, "--out", str(out), "--angles", "0,60", "--size", "48", "--frames", "0",
-                 "--grid", "48", "--techniques", "pom,cone,pom+shadows,cone+shadows", "--lod-fade", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "compare",
+                *common,
+                "--out",
+                str(out),
+                "--angles",
+                "0,60",
+                "--size",
+                "48",
+                "--frames",
+                "0",
+                "--grid",
+                "48",
+                "--techniques",
+                "pom,cone,pom+shadows,cone+shadows",
+                "--lod-fade",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     doc = json.loads((out / "compare.json").read_text())
     rows = {(r["technique"], r["angle"]): r for r in doc["results"]}
     assert rows["cone+shadows", 60.0]["base"] == "cone" and rows["cone+shadows", 60.0]["toggles"] == ["shadows"]

@@ -16,8 +16,24 @@ def texture_files(tmp_path_factory):
 
 
 def render_args(files, out, *extra):
-    return ["render", "--albedo", files["albedo"], "--normal", files["normal"], "--depth", files["depth"],
-            "--height-scale", "0.08", "--size", "64", "--angle", "55", "--out", str(out), *extra]
+    return [
+        "render",
+        "--albedo",
+        files["albedo"],
+        "--normal",
+        files["normal"],
+        "--depth",
+        files["depth"],
+        "--height-scale",
+        "0.08",
+        "--size",
+        "64",
+        "--angle",
+        "55",
+        "--out",
+        str(out),
+        *extra,
+    ]
 
 
 def test_render_writes_the_image(gl_ctx, texture_files, tmp_path, capsys):
@@ -33,9 +49,25 @@ def test_render_packed_normal_and_height_channel_equals_separate_files(gl_ctx, t
     """--normal pack.png --height pack.png:a reads RGB as the normal, A as height (= 1 - depth)."""
     separate, packed = tmp_path / "separate.png", tmp_path / "packed.png"
     assert main(render_args(texture_files, separate, "--technique", "relief")) == 0
-    args = ["render", "--albedo", texture_files["albedo"], "--normal", texture_files["pack"],
-            "--height", texture_files["pack"] + ":a", "--height-scale", "0.08", "--size", "64", "--angle", "55",
-            "--technique", "relief", "--out", str(packed)]
+    args = [
+        "render",
+        "--albedo",
+        texture_files["albedo"],
+        "--normal",
+        texture_files["pack"],
+        "--height",
+        texture_files["pack"] + ":a",
+        "--height-scale",
+        "0.08",
+        "--size",
+        "64",
+        "--angle",
+        "55",
+        "--technique",
+        "relief",
+        "--out",
+        str(packed),
+    ]
     assert main(args) == 0
     assert np.abs(read_image(separate) - read_image(packed)).mean() < 1.0 / 255
 
@@ -49,9 +81,29 @@ def test_render_green_flag_changes_the_shading(gl_ctx, texture_files, tmp_path):
 
 def test_compare_writes_grid_table_and_plot(gl_ctx, texture_files, tmp_path, capsys):
     out = tmp_path / "cmp"
-    args = ["compare", "--albedo", texture_files["albedo"], "--normal", texture_files["normal"],
-            "--depth", texture_files["depth"], "--height-scale", "0.08", "--out", str(out), "--angles", "0,60",
-            "--size", "48", "--techniques", "normal,pom", "--frames", "1", "--grid", "48"]
+    args = [
+        "compare",
+        "--albedo",
+        texture_files["albedo"],
+        "--normal",
+        texture_files["normal"],
+        "--depth",
+        texture_files["depth"],
+        "--height-scale",
+        "0.08",
+        "--out",
+        str(out),
+        "--angles",
+        "0,60",
+        "--size",
+        "48",
+        "--techniques",
+        "normal,pom",
+        "--frames",
+        "1",
+        "--grid",
+        "48",
+    ]
     assert main(args) == 0
     printed = capsys.readouterr().out
     assert "techniques vs displaced" in printed and "pom" in printed
@@ -77,19 +129,40 @@ def test_view_help(capsys):
     assert "--technique" in text and "--window" in text and "FILE:r|g|b|a" in text
 
 
-@pytest.mark.parametrize("make_args, message", [
-    (lambda f, d: ["render", "--albedo", str(d / "missing.png"), "--out", str(d / "o.png")], "file not found"),
-    (lambda f, d: ["render", "--normal", str(d / "garbage.png"), "--out", str(d / "o.png")], "cannot"),
-    (lambda f, d: ["render", "--normal", f["depth"], "--out", str(d / "o.png")], "channel"),
-    (lambda f, d: ["render", "--normal", f["normal"] + ":g", "--out", str(d / "o.png")], "three channels"),
-    (lambda f, d: ["render", "--depth", f["depth"] + ":a", "--out", str(d / "o.png")], "channel 'a' does not exist"),
-    (lambda f, d: ["render", "--out", str(d / "o.png")], "no maps given"),
-    (lambda f, d: ["render", str(d / "no-asset"), "--out", str(d / "o.png")], "no such asset"),
-    (lambda f, d: ["render", "--normal", f["normal"], "--angle", "95", "--out", str(d / "o.png")], "0 <= angle < 90"),
-    (lambda f, d: ["render", "--normal", f["normal"], "--max-layers", "4", "--min-layers", "8",
-                   "--out", str(d / "o.png")], "layers"),
-    (lambda f, d: ["compare", "--normal", f["normal"], "--angles", "0,x", "--out", str(d / "c")], "--angles"),
-])
+@pytest.mark.parametrize(
+    "make_args, message",
+    [
+        (lambda f, d: ["render", "--albedo", str(d / "missing.png"), "--out", str(d / "o.png")], "file not found"),
+        (lambda f, d: ["render", "--normal", str(d / "garbage.png"), "--out", str(d / "o.png")], "cannot"),
+        (lambda f, d: ["render", "--normal", f["depth"], "--out", str(d / "o.png")], "channel"),
+        (lambda f, d: ["render", "--normal", f["normal"] + ":g", "--out", str(d / "o.png")], "three channels"),
+        (
+            lambda f, d: ["render", "--depth", f["depth"] + ":a", "--out", str(d / "o.png")],
+            "channel 'a' does not exist",
+        ),
+        (lambda f, d: ["render", "--out", str(d / "o.png")], "no maps given"),
+        (lambda f, d: ["render", str(d / "no-asset"), "--out", str(d / "o.png")], "no such asset"),
+        (
+            lambda f, d: ["render", "--normal", f["normal"], "--angle", "95", "--out", str(d / "o.png")],
+            "0 <= angle < 90",
+        ),
+        (
+            lambda f, d: [
+                "render",
+                "--normal",
+                f["normal"],
+                "--max-layers",
+                "4",
+                "--min-layers",
+                "8",
+                "--out",
+                str(d / "o.png"),
+            ],
+            "layers",
+        ),
+        (lambda f, d: ["compare", "--normal", f["normal"], "--angles", "0,x", "--out", str(d / "c")], "--angles"),
+    ],
+)
 def test_bad_input_is_one_clear_error(gl_ctx, texture_files, tmp_path, capsys, make_args, message):
     (tmp_path / "garbage.png").write_bytes(b"\x89PNG\r\n\x1a\nthis is not a png")
     assert main([str(a) for a in make_args(texture_files, tmp_path)]) == 2
@@ -109,8 +182,19 @@ def test_size_mismatch_warns_and_still_renders(gl_ctx, texture_files, tmp_path, 
     small_depth = tmp_path / "small_depth.png"
     write_png(small_depth, read_image(texture_files["depth"])[::2, ::2], bits=16)
     out = tmp_path / "o.png"
-    args = ["render", "--albedo", texture_files["albedo"], "--normal", texture_files["normal"],
-            "--depth", str(small_depth), "--size", "48", "--out", str(out)]
+    args = [
+        "render",
+        "--albedo",
+        texture_files["albedo"],
+        "--normal",
+        texture_files["normal"],
+        "--depth",
+        str(small_depth),
+        "--size",
+        "48",
+        "--out",
+        str(out),
+    ]
     assert main(args) == 0
     err = capsys.readouterr().err
     assert "warning: map sizes differ" in err and "depth resampled to the normal map's 96x96" in err

@@ -57,16 +57,35 @@ def covered_ssim(a, b):
 # --- the high-poly: render, compare, the sha256 check -------------------------------------------
 def test_render_draws_the_high_poly_with_the_low_polys_camera(gl_ctx, spot_control, tmp_path, capsys):
     out = tmp_path / "high.png"
-    assert main(["render", str(spot_control), "--technique", "high", "--high", str(mesh_file(HIGH)),
-                 "--size", "96", "--angle", "60", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "render",
+                str(spot_control),
+                "--technique",
+                "high",
+                "--high",
+                str(mesh_file(HIGH)),
+                "--size",
+                "96",
+                "--angle",
+                "60",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     image = read_image(out)[:, :, :3]
     covered = np.abs(image - image[0, 0]).max(axis=2) > 0.02
     assert 0.05 < covered.mean() < 0.6
     # the same frame as the low-poly's: the control cage encloses the surface, so the high-poly's
     # pixels lie inside the low-poly's (up to a rim of anti-aliasing-free rounding)
     low = tmp_path / "low.png"
-    assert main(["render", str(spot_control), "--technique", "normal", "--size", "96", "--angle", "60",
-                 "--out", str(low)]) == 0
+    assert (
+        main(["render", str(spot_control), "--technique", "normal", "--size", "96", "--angle", "60", "--out", str(low)])
+        == 0
+    )
     low_covered = np.abs(read_image(low)[:, :, :3] - image[0, 0]).max(axis=2) > 0.02
     assert (covered & ~low_covered).sum() < 0.02 * covered.sum()
 
@@ -76,21 +95,58 @@ def test_render_draws_the_high_poly_with_the_low_polys_camera(gl_ctx, spot_contr
 
 def test_a_different_high_poly_is_refused_naming_both(spot_control, tmp_path, capsys):
     wrong = mesh_file(CONTROL)
-    code = main(["render", str(spot_control), "--technique", "high", "--high", str(wrong), "--size", "64",
-                 "--out", str(tmp_path / "x.png")])
+    code = main(
+        [
+            "render",
+            str(spot_control),
+            "--technique",
+            "high",
+            "--high",
+            str(wrong),
+            "--size",
+            "64",
+            "--out",
+            str(tmp_path / "x.png"),
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2 and not (tmp_path / "x.png").exists()
     recorded = json.loads((spot_control / "asset.json").read_text())["inputs"]["high"]
     assert sha256(wrong) in err and recorded["sha256"] in err and str(wrong) in err
     assert "spot_triangulated" in err  # the file the manifest records, named (never opened)
-    code = main(["compare", str(spot_control), "--high", str(wrong), "--out", str(tmp_path / "c"),
-                 "--angles", "30", "--size", "32", "--techniques", "normal", "--frames", "0"])
+    code = main(
+        [
+            "compare",
+            str(spot_control),
+            "--high",
+            str(wrong),
+            "--out",
+            str(tmp_path / "c"),
+            "--angles",
+            "30",
+            "--size",
+            "32",
+            "--techniques",
+            "normal",
+            "--frames",
+            "0",
+        ]
+    )
     assert code == 2 and not (tmp_path / "c").exists()
 
 
 def test_compare_uses_the_high_poly_and_says_so(gl_ctx, spot_control, tmp_path, capsys):
-    doc = compare(str(spot_control), tmp_path / "high", angles=(60.0,), size=64, techniques=("normal", "pom"),
-                  frames=0, ctx=gl_ctx, high=str(mesh_file(HIGH)), displaced_triangles=1 << 15)
+    doc = compare(
+        str(spot_control),
+        tmp_path / "high",
+        angles=(60.0,),
+        size=64,
+        techniques=("normal", "pom"),
+        frames=0,
+        ctx=gl_ctx,
+        high=str(mesh_file(HIGH)),
+        displaced_triangles=1 << 15,
+    )
     assert doc["reference"] == "high"
     assert str(mesh_file(HIGH)) in doc["metrics"]["reference"] and "sha256 matches" in doc["metrics"]["reference"]
     rows = {r["technique"]: r for r in doc["results"]}
@@ -99,8 +155,16 @@ def test_compare_uses_the_high_poly_and_says_so(gl_ctx, spot_control, tmp_path, 
     assert json.loads((tmp_path / "high" / "compare.json").read_text())["reference"] == "high"
 
     # without --high and no stored reference: displaced, and it says so
-    doc = compare(str(spot_control), tmp_path / "plain", angles=(60.0,), size=64, techniques=("normal",),
-                  frames=0, ctx=gl_ctx, displaced_triangles=1 << 15)
+    doc = compare(
+        str(spot_control),
+        tmp_path / "plain",
+        angles=(60.0,),
+        size=64,
+        techniques=("normal",),
+        frames=0,
+        ctx=gl_ctx,
+        displaced_triangles=1 << 15,
+    )
     assert doc["reference"] == "displaced" and "no --high" in doc["metrics"]["reference"]
     assert "reference: displaced (no --high" in capsys.readouterr().out
 
@@ -112,16 +176,34 @@ def test_a_reference_mesh_stored_in_the_asset_is_used(gl_ctx, spot_control, tmp_
     manifest = json.loads((asset / "asset.json").read_text())
     manifest["files"]["reference"] = {"path": "reference.obj", "sha256": sha256(asset / "reference.obj")}
     (asset / "asset.json").write_text(json.dumps(manifest))
-    doc = compare(str(asset), tmp_path / "out", angles=(45.0,), size=48, techniques=("normal",), frames=0,
-                  ctx=gl_ctx, quiet=True, displaced_triangles=1 << 15)
+    doc = compare(
+        str(asset),
+        tmp_path / "out",
+        angles=(45.0,),
+        size=48,
+        techniques=("normal",),
+        frames=0,
+        ctx=gl_ctx,
+        quiet=True,
+        displaced_triangles=1 << 15,
+    )
     assert doc["reference"] == "high" and "reference.obj" in doc["metrics"]["reference"]
     manifest["files"]["reference"]["sha256"] = "0" * 64
     (asset / "asset.json").write_text(json.dumps(manifest))
     from pipeline.errors import UserError
 
     with pytest.raises(UserError, match="sha256"):
-        compare(str(asset), tmp_path / "out2", angles=(45.0,), size=48, techniques=("normal",), frames=0,
-                ctx=gl_ctx, quiet=True, displaced_triangles=1 << 15)
+        compare(
+            str(asset),
+            tmp_path / "out2",
+            angles=(45.0,),
+            size=48,
+            techniques=("normal",),
+            frames=0,
+            ctx=gl_ctx,
+            quiet=True,
+            displaced_triangles=1 << 15,
+        )
 
 
 def test_pom_on_the_control_mesh_against_the_high_poly(gl_ctx, spot_control):
@@ -132,9 +214,12 @@ def test_pom_on_the_control_mesh_against_the_high_poly(gl_ctx, spot_control):
     plane and the chart clamp are needed for that."""
     scene = flat_albedo_scene(load_scene(str(spot_control)))
     high = load_high(mesh_file(HIGH), scene.manifest).mesh
-    variants = {"normal": ("normal", RenderSettings()), "pom": ("pom", RenderSettings()),
-                "ignored": ("pom", RenderSettings(reference_depth=0.0)),
-                "loose": ("pom", RenderSettings(chart_clamp=False))}
+    variants = {
+        "normal": ("normal", RenderSettings()),
+        "pom": ("pom", RenderSettings()),
+        "ignored": ("pom", RenderSettings(reference_depth=0.0)),
+        "loose": ("pom", RenderSettings(chart_clamp=False)),
+    }
     scores = {k: [] for k in variants}
     renderer = Renderer(gl_ctx, scene, high=high)
     try:
@@ -142,7 +227,9 @@ def test_pom_on_the_control_mesh_against_the_high_poly(gl_ctx, spot_control):
             camera = scene.camera(60.0, azimuth, fit=True)
             reference = render_offscreen(renderer, "high", camera, (160, 160))
             for key, (name, settings) in variants.items():
-                scores[key].append(covered_ssim(render_offscreen(renderer, name, camera, (160, 160), settings), reference))
+                scores[key].append(
+                    covered_ssim(render_offscreen(renderer, name, camera, (160, 160), settings), reference)
+                )
     finally:
         renderer.release()
     mean = {k: float(np.mean(v)) for k, v in scores.items()}
@@ -183,8 +270,9 @@ def test_displaced_covers_what_normal_mapping_covers(gl_ctx, spot_decimated):
     try:
         for angle in (30.0, 60.0, 90.0):
             camera = scene.camera(angle, 135.0, fit=True)
-            normal, displaced, reference = (render_offscreen(renderer, t, camera, (160, 160)).coverage
-                                            for t in ("normal", "displaced", "high"))
+            normal, displaced, reference = (
+                render_offscreen(renderer, t, camera, (160, 160)).coverage for t in ("normal", "displaced", "high")
+            )
             assert (normal ^ displaced).sum() < 0.015 * normal.sum(), angle
             assert abs(int(displaced.sum()) - int(reference.sum())) < 0.01 * reference.sum(), angle
     finally:
@@ -199,8 +287,9 @@ def asset_window(spot_decimated, tmp_path):
 
     scene = load_scene(str(spot_decimated))
     high = load_high(mesh_file(HIGH), scene.manifest).mesh
-    config = window_config_instance(window_class(scene, "pom", screenshot_dir=str(tmp_path), high=high),
-                                    window="headless", size=(160, 120))
+    config = window_config_instance(
+        window_class(scene, "pom", screenshot_dir=str(tmp_path), high=high), window="headless", size=(160, 120)
+    )
     yield config
     config.renderer.release()
     config.wnd.destroy()
@@ -281,8 +370,22 @@ def test_a_bare_glb_brings_its_reference_depth(spot_control, tmp_path):
 def teapot_decimated(tmp_path_factory):
     """The teapot (tests/data) baked onto its 2000-face decimation at 512²."""
     folder = tmp_path_factory.mktemp("teapot") / "asset"
-    assert main(["bake", str(mesh_file("teapot.obj")), "--out", str(folder), "--resolution", "512", "--quiet",
-                 "--target-faces", "2000"]) == 0
+    assert (
+        main(
+            [
+                "bake",
+                str(mesh_file("teapot.obj")),
+                "--out",
+                str(folder),
+                "--resolution",
+                "512",
+                "--quiet",
+                "--target-faces",
+                "2000",
+            ]
+        )
+        == 0
+    )
     return folder
 
 
@@ -294,8 +397,12 @@ def test_pom_and_cone_are_no_worse_than_normal_mapping_on_the_decimated_teapot(g
     0.0057 uv), so parallax changes little, but it must not lose; ignoring d0 does."""
     scene = flat_albedo_scene(load_scene(str(teapot_decimated)))
     high = load_high(mesh_file("teapot.obj"), scene.manifest).mesh
-    variants = {"normal": ("normal", RenderSettings()), "pom": ("pom", RenderSettings()),
-                "cone": ("cone", RenderSettings()), "ignored": ("pom", RenderSettings(reference_depth=0.0))}
+    variants = {
+        "normal": ("normal", RenderSettings()),
+        "pom": ("pom", RenderSettings()),
+        "cone": ("cone", RenderSettings()),
+        "ignored": ("pom", RenderSettings(reference_depth=0.0)),
+    }
     renderer = Renderer(gl_ctx, scene, high=high)
     try:
         for angle in (30.0, 60.0):

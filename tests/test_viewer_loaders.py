@@ -17,8 +17,7 @@ def bare_glb(tmp_path, images, material):
     mesh = grid_mesh(4)
     path = tmp_path / "bare" / "plane.glb"
     path.parent.mkdir()
-    write_glb(path, mesh.positions, mesh.normals, mesh.uvs, mesh.tangents, mesh.faces, images=images,
-              material=material)
+    write_glb(path, mesh.positions, mesh.normals, mesh.uvs, mesh.tangents, mesh.faces, images=images, material=material)
     return path
 
 
@@ -29,17 +28,32 @@ def test_embedded_16_bit_pack_and_jpeg_albedo_equal_the_files(tmp_path):
     write_png(tmp_path / "pack.png", pack, bits=16)
     rgb = (np.random.default_rng(3).random((20, 24, 3)) * 255).astype(np.uint8)
     Image.fromarray(rgb).save(tmp_path / "albedo.jpg", quality=90)
-    material = {"normalTexture": {"index": "pack"}, "pbrMetallicRoughness": {"baseColorTexture": "albedo"},
-                "extras": {"parallax": {"depthIn": "normalTexture.alpha", "height_scale_uv": 0.08,
-                                       "depth_of_zero_height": 0.25, "normal_y": "dx"}}}
-    path = bare_glb(tmp_path, {"pack": (tmp_path / "pack.png").read_bytes(),
-                               "albedo": (tmp_path / "albedo.jpg").read_bytes()}, material)
+    material = {
+        "normalTexture": {"index": "pack"},
+        "pbrMetallicRoughness": {"baseColorTexture": "albedo"},
+        "extras": {
+            "parallax": {
+                "depthIn": "normalTexture.alpha",
+                "height_scale_uv": 0.08,
+                "depth_of_zero_height": 0.25,
+                "normal_y": "dx",
+            }
+        },
+    }
+    path = bare_glb(
+        tmp_path,
+        {"pack": (tmp_path / "pack.png").read_bytes(), "albedo": (tmp_path / "albedo.jpg").read_bytes()},
+        material,
+    )
     scene = glb_scene(str(path))
     want = read_image(tmp_path / "pack.png")
     assert np.array_equal(scene.maps.normal, want[:, :, :3]) and np.array_equal(scene.maps.depth, want[:, :, 3])
     assert np.array_equal(scene.maps.albedo, read_albedo(str(tmp_path / "albedo.jpg")))
-    assert scene.maps.sources == {"normal": "glb normalTexture rgb", "depth": "glb normalTexture alpha",
-                                  "albedo": "glb baseColorTexture"}
+    assert scene.maps.sources == {
+        "normal": "glb normalTexture rgb",
+        "depth": "glb normalTexture alpha",
+        "albedo": "glb baseColorTexture",
+    }
     assert scene.maps.normal_y == "dx" and scene.height_scale == 0.08 and scene.reference_depth == 0.25
 
 

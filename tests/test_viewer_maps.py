@@ -26,7 +26,8 @@ def test_map_spec_parsing():
 
 def test_srgb_decode_known_values():
     assert srgb_to_linear(np.array([0.0, 0.04045, 0.5, 1.0])) == pytest.approx(
-        [0.0, 0.04045 / 12.92, 0.21404, 1.0], abs=1e-5)
+        [0.0, 0.04045 / 12.92, 0.21404, 1.0], abs=1e-5
+    )
 
 
 def test_grey_channels_and_luminance(tmp_path):

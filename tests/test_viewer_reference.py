@@ -33,7 +33,7 @@ from viewer.renderer import Renderer
 from viewer.scene import load_scene, plane_scene
 from viewer.settings import RenderSettings
 
-D0 = 0.5      # the synthetic asset's reference depth (the bump set's depths span 0.005 .. 1, mean 0.75)
+D0 = 0.5  # the synthetic asset's reference depth (the bump set's depths span 0.005 .. 1, mean 0.75)
 SIZE = 128
 TECHNIQUES = ("parallax", "steep", "pom", "relief", "cone")
 
@@ -69,8 +69,13 @@ def test_a_map_at_the_reference_depth_is_the_polygon_itself(gl_ctx, name):
     normal-mapped image (no shift), while the same map taken from depth 0 is shifted."""
     base = bumps_texture_set(64, 3, 0.05)
     c = 0.6
-    maps = MaterialMaps(base.albedo, np.tile([[[0.5, 0.5, 1.0]]], (64, 64, 1)).astype(np.float32),
-                        np.full((64, 64), c, np.float32), "gl", base.sources)
+    maps = MaterialMaps(
+        base.albedo,
+        np.tile([[[0.5, 0.5, 1.0]]], (64, 64, 1)).astype(np.float32),
+        np.full((64, 64), c, np.float32),
+        "gl",
+        base.sources,
+    )
     scene = plane_scene(maps, 0.05)
     renderer = Renderer(gl_ctx, scene, displaced_grid=64)
     try:
@@ -122,8 +127,9 @@ def test_honouring_the_reference_depth_matches_the_displaced_reference(gl_ctx, d
         normal = covered_ssim(render_offscreen(renderer, "normal", camera, (SIZE, SIZE)), reference)
         for name in TECHNIQUES:
             honoured = covered_ssim(render_offscreen(renderer, name, camera, (SIZE, SIZE)), reference)
-            ignored = covered_ssim(render_offscreen(renderer, name, camera, (SIZE, SIZE),
-                                                    RenderSettings(reference_depth=0.0)), reference)
+            ignored = covered_ssim(
+                render_offscreen(renderer, name, camera, (SIZE, SIZE), RenderSettings(reference_depth=0.0)), reference
+            )
             assert honoured > ignored + margin, (name, honoured, ignored)
             assert honoured > normal + 0.05, (name, honoured, normal)
     finally:
@@ -149,10 +155,12 @@ def test_depth_offset_follows_the_reference_plane(gl_ctx):
 # --- charts ---------------------------------------------------------------------------------------
 def two_chart_square():
     """Two unit-area squares side by side in 3-D, packed as two separate UV islands."""
-    positions = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],
-                          [1, 0, 0], [2, 0, 0], [2, 1, 0], [1, 1, 0]], float)
-    uvs = np.array([[0.05, 0.05], [0.45, 0.05], [0.45, 0.95], [0.05, 0.95],
-                    [0.55, 0.05], [0.95, 0.05], [0.95, 0.95], [0.55, 0.95]])
+    positions = np.array(
+        [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [1, 0, 0], [2, 0, 0], [2, 1, 0], [1, 1, 0]], float
+    )
+    uvs = np.array(
+        [[0.05, 0.05], [0.45, 0.05], [0.45, 0.95], [0.05, 0.95], [0.55, 0.05], [0.95, 0.05], [0.95, 0.95], [0.55, 0.95]]
+    )
     faces = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
     return positions, uvs, faces
 
@@ -189,20 +197,33 @@ def test_the_chart_clamp_keeps_reads_inside_the_chart(gl_ctx):
 
     normals = np.tile([0.0, 0.0, 1.0], (8, 1))
     tm = generate_tangents(positions, normals, uvs, faces)
-    mesh = SurfaceMesh(tm.positions.astype(np.float32), tm.normals.astype(np.float32), tm.uvs.astype(np.float32),
-                       tm.tangents.astype(np.float32), tm.faces.astype(np.uint32))
+    mesh = SurfaceMesh(
+        tm.positions.astype(np.float32),
+        tm.normals.astype(np.float32),
+        tm.uvs.astype(np.float32),
+        tm.tangents.astype(np.float32),
+        tm.faces.astype(np.uint32),
+    )
     depth = np.zeros((64, 64), np.float32)
     depth[:, 32:] = 1.0
-    maps = MaterialMaps(np.full((1, 1, 3), 0.5, np.float32), np.tile([[[0.5, 0.5, 1.0]]], (64, 64, 1)).astype(np.float32),
-                        depth, "gl", {})
+    maps = MaterialMaps(
+        np.full((1, 1, 3), 0.5, np.float32),
+        np.tile([[[0.5, 0.5, 1.0]]], (64, 64, 1)).astype(np.float32),
+        depth,
+        "gl",
+        {},
+    )
     scene = Scene("two charts", mesh, maps, 0.3, float(np.sqrt(0.4 * 0.9)))
     renderer = Renderer(gl_ctx, scene)
     try:
         camera = next(c for c in (scene.camera(60.0, a, fit=True) for a in (90.0, 270.0)) if c.eye[0] > 1.5)
         uv_view = RenderSettings(debug_view="uv")
         entry = render_offscreen(renderer, "normal", camera, (SIZE, SIZE), uv_view)
-        final = {clamp: render_offscreen(renderer, name, camera, (SIZE, SIZE), uv_view.replace(chart_clamp=clamp))
-                 for clamp in (True, False) for name in ("pom",)}
+        final = {
+            clamp: render_offscreen(renderer, name, camera, (SIZE, SIZE), uv_view.replace(chart_clamp=clamp))
+            for clamp in (True, False)
+            for name in ("pom",)
+        }
         relief = render_offscreen(renderer, "cone", camera, (SIZE, SIZE), uv_view)
     finally:
         renderer.release()
@@ -222,16 +243,23 @@ def test_weld_keys_match_across_shared_edges_exactly():
     boundary is open."""
     grid = grid_mesh(2)
     f = grid.faces.astype(np.int64)
-    soup = dataclasses.replace(grid, positions=grid.positions[f].reshape(-1, 3), normals=grid.normals[f].reshape(-1, 3),
-                               uvs=grid.uvs[f].reshape(-1, 2), tangents=grid.tangents[f].reshape(-1, 4),
-                               faces=np.arange(len(f) * 3, dtype=np.uint32).reshape(-1, 3))
+    soup = dataclasses.replace(
+        grid,
+        positions=grid.positions[f].reshape(-1, 3),
+        normals=grid.normals[f].reshape(-1, 3),
+        uvs=grid.uvs[f].reshape(-1, 2),
+        tangents=grid.tangents[f].reshape(-1, 4),
+        faces=np.arange(len(f) * 3, dtype=np.uint32).reshape(-1, 3),
+    )
     level = 4
     dense = subdivide_mesh(soup, level)
     keys = subdivided_weld_keys(weld_corners(soup.positions), soup.faces, level)
     assert len(np.unique(keys)) == (2 * level + 1) ** 2
     # every copy of a point has the same position
     spread = np.zeros(keys.max() + 1)
-    np.maximum.at(spread, keys, np.abs(dense.positions - dense.positions[np.unique(keys, return_index=True)[1]][keys]).max(axis=1))
+    np.maximum.at(
+        spread, keys, np.abs(dense.positions - dense.positions[np.unique(keys, return_index=True)[1]][keys]).max(axis=1)
+    )
     assert spread.max() < 1e-6
     assert len(boundary_edges(dense.faces, keys)) == 4 * 2 * level
     assert len(boundary_edges(dense.faces)) == len(soup.faces) * 3 * level  # unwelded: every parent edge is open

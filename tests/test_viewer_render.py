@@ -30,8 +30,12 @@ def bevy(name):
 
 
 def godot_bricks(**kw):
-    return load_texture_set(albedo=godot("texture_bricks.jpg"), normal=godot("texture_bricks_normal.jpg"),
-                            depth=godot("texture_bricks_depth.jpg"), **kw)
+    return load_texture_set(
+        albedo=godot("texture_bricks.jpg"),
+        normal=godot("texture_bricks_normal.jpg"),
+        depth=godot("texture_bricks_depth.jpg"),
+        **kw,
+    )
 
 
 def luminance(color):
@@ -39,6 +43,7 @@ def luminance(color):
 
 
 # --- every technique ------------------------------------------------------------------------------
+
 
 def test_every_technique_and_debug_view_renders_without_gl_errors(gl_ctx):
     scene = plane_scene(bumps_texture_set(64, 3, 0.08), 0.08)
@@ -83,15 +88,16 @@ def test_zero_depth_makes_every_technique_normal_mapping(gl_ctx):
 def test_image_rows_and_uv_origin(gl_ctx):
     """Head-on, the texture appears upright: its file row 0 (v = 1) at the top of the image."""
     albedo = np.zeros((32, 32, 3), np.float32)
-    albedo[:16] = [1.0, 0.0, 0.0]   # top half of the file: red
-    albedo[16:] = [0.0, 0.0, 1.0]   # bottom: blue
-    albedo[:, 16:, 1] = 1.0         # right half gets green
+    albedo[:16] = [1.0, 0.0, 0.0]  # top half of the file: red
+    albedo[16:] = [0.0, 0.0, 1.0]  # bottom: blue
+    albedo[:, 16:, 1] = 1.0  # right half gets green
     maps = MaterialMaps(albedo, np.array([[[0.5, 0.5, 1.0]]], np.float32), np.zeros((1, 1), np.float32))
     scene = plane_scene(maps)
     renderer = Renderer(gl_ctx, scene)
     try:
-        img = render_offscreen(renderer, "flat", scene.camera(0.0, fit=True), (64, 64),
-                               RenderSettings(debug_view="uv")).color
+        img = render_offscreen(
+            renderer, "flat", scene.camera(0.0, fit=True), (64, 64), RenderSettings(debug_view="uv")
+        ).color
         assert img[16, 32, 1] > 0.6 and img[48, 32, 1] < 0.4, "v must grow upwards"
         assert img[32, 16, 0] < 0.4 and img[32, 48, 0] > 0.6, "u must grow to the right"
         img = render_offscreen(renderer, "flat", scene.camera(0.0, fit=True), (64, 64)).color
@@ -102,6 +108,7 @@ def test_image_rows_and_uv_origin(gl_ctx):
 
 
 # --- the parallax offset, analytically ------------------------------------------------------------
+
 
 def line_row(result, column):
     """Sub-pixel row of the dark line in one image column (darkness-weighted centroid)."""
@@ -139,8 +146,10 @@ def test_depth_shift_matches_the_convention(gl_ctx, tmp_path, as_height):
     renderer = Renderer(gl_ctx, scene, displaced_grid=64)
     column = size // 2
     try:
-        rows = {name: line_row(render_offscreen(renderer, name, camera, (size, size)), column)
-                for name in ("normal", "parallax", "steep", "pom", "relief", "displaced", "parallax-limited")}
+        rows = {
+            name: line_row(render_offscreen(renderer, name, camera, (size, size)), column)
+            for name in ("normal", "parallax", "steep", "pom", "relief", "displaced", "parallax-limited")
+        }
     finally:
         renderer.release()
     assert abs(rows["normal"] - on_plane) < 1.0
@@ -190,6 +199,7 @@ def test_real_depth_map_as_height_shifts_features_the_other_way(gl_ctx):
 
 # --- the green convention -------------------------------------------------------------------------
 
+
 def lighting_gradient_correlation(gl_ctx, maps):
     """Correlation of (normal-mapped - flat) brightness with d(depth)/dv on screen, head-on, light from +v.
 
@@ -224,8 +234,9 @@ def test_green_convention_of_the_real_sets(gl_ctx, tmp_path):
     assert lighting_gradient_correlation(gl_ctx, bevy_set) > 0.3
     rgb = read_image(godot("texture_cheese_normal.png"))[:, :, :3]
     write_png(tmp_path / "cheese_normal_dx.png", np.dstack([rgb[:, :, 0], 1.0 - rgb[:, :, 1], rgb[:, :, 2]]), bits=8)
-    dx = load_texture_set(normal=tmp_path / "cheese_normal_dx.png", depth=godot("texture_cheese_depth.png"),
-                          normal_y="dx")
+    dx = load_texture_set(
+        normal=tmp_path / "cheese_normal_dx.png", depth=godot("texture_cheese_depth.png"), normal_y="dx"
+    )
     assert lighting_gradient_correlation(gl_ctx, dx) > 0.3
     assert lighting_gradient_correlation(gl_ctx, dataclasses.replace(dx, normal_y="gl")) < -0.3
 
@@ -238,6 +249,7 @@ def test_procedural_normal_map_agrees_with_its_depth(gl_ctx):
 
 # --- awkward real inputs --------------------------------------------------------------------------
 
+
 def rgba_depth(tmp_path, grey):
     """A grey depth map rewritten as RGBA (R = G = B = depth, alpha varying from 0.87 to 1, as
     exported by painting tools): the depth must come from RGB, not alpha."""
@@ -249,15 +261,36 @@ def rgba_depth(tmp_path, grey):
 
 
 # height scales as the sets' own materials use them (Godot heightmap_scale 8 = 0.08, Bevy's example 0.1)
-@pytest.mark.parametrize("texture_set, albedo, normal, grey, scale, kind", [
-    ("godot-material_testers", "texture_rock_albedo.png", "texture_rock_normal.png", "texture_rock_depth.png",
-     0.08, "palettised, non-square 1024x666"),
-    ("godot-material_testers", "texture_cheese_albedo.png", "texture_cheese_normal.png",
-     "texture_cheese_depth.png", 0.08, "8-bit grey depth, 490x490"),
-    ("godot-material_testers", "texture_cheese_albedo.png", "texture_cheese_normal.png",
-     "texture_cheese_depth.png", 0.08, "RGBA depth"),
-    ("bevy-parallax_example", "cube_color.png", "cube_normal.png", "cube_depth.png", 0.1, "albedo 640, maps 348"),
-])
+@pytest.mark.parametrize(
+    "texture_set, albedo, normal, grey, scale, kind",
+    [
+        (
+            "godot-material_testers",
+            "texture_rock_albedo.png",
+            "texture_rock_normal.png",
+            "texture_rock_depth.png",
+            0.08,
+            "palettised, non-square 1024x666",
+        ),
+        (
+            "godot-material_testers",
+            "texture_cheese_albedo.png",
+            "texture_cheese_normal.png",
+            "texture_cheese_depth.png",
+            0.08,
+            "8-bit grey depth, 490x490",
+        ),
+        (
+            "godot-material_testers",
+            "texture_cheese_albedo.png",
+            "texture_cheese_normal.png",
+            "texture_cheese_depth.png",
+            0.08,
+            "RGBA depth",
+        ),
+        ("bevy-parallax_example", "cube_color.png", "cube_normal.png", "cube_depth.png", 0.1, "albedo 640, maps 348"),
+    ],
+)
 def test_awkward_real_inputs_render(gl_ctx, tmp_path, texture_set, albedo, normal, grey, scale, kind):
     albedo, normal, grey = (texture_file(texture_set, name) for name in (albedo, normal, grey))
     if kind == "RGBA depth":
@@ -285,12 +318,14 @@ def test_awkward_real_inputs_render(gl_ctx, tmp_path, texture_set, albedo, norma
 
 # --- fidelity against the displaced reference -----------------------------------------------------
 
+
 def test_fidelity_against_displaced_at_a_grazing_angle(gl_ctx):
     """Godot bricks at 65 degrees, 256 px. Metric: mean SSIM vs `displaced` over covered pixels
     (MAE must agree). pom and relief beat parallax and steep; every parallax technique beats normal."""
     scene = plane_scene(godot_bricks(), 0.06)
-    rows, _ = compare_scene(gl_ctx, scene, angles=(65.0,), size=256,
-                            techniques=("normal",) + PARALLAX_TECHNIQUES, frames=0)
+    rows, _ = compare_scene(
+        gl_ctx, scene, angles=(65.0,), size=256, techniques=("normal",) + PARALLAX_TECHNIQUES, frames=0
+    )
     ssim = {r["technique"]: r["ssim"] for r in rows}
     mae = {r["technique"]: r["mae"] for r in rows}
     print("\n".join(f"{k:18s} SSIM {ssim[k]:.3f}  MAE {mae[k]:.4f}" for k in ssim))

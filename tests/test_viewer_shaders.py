@@ -20,7 +20,9 @@ def write(root, name, text):
 def test_includes_once_and_defines_after_version(tmp_path):
     write(tmp_path, "common/a.glsl", '#include "b.glsl"\nfloat a() { return b(); }\n')
     write(tmp_path, "common/b.glsl", "float b() { return 1.0; }\n")
-    write(tmp_path, "main.frag", '#version 330 core\n#include "common/a.glsl"\n#include "common/b.glsl"\nvoid main() {}\n')
+    write(
+        tmp_path, "main.frag", '#version 330 core\n#include "common/a.glsl"\n#include "common/b.glsl"\nvoid main() {}\n'
+    )
     source, files = preprocess("main.frag", {"USE_POM": None, "LAYERS": 12}, root=tmp_path)
     lines = source.splitlines()
     assert lines[0] == "#version 330 core"
@@ -50,7 +52,11 @@ def test_include_errors_name_the_file(tmp_path):
 def test_compile_error_points_at_the_included_file(gl_ctx, tmp_path, monkeypatch):
     write(tmp_path, "broken.glsl", "float broken() { return undefined_name; }\n")
     write(tmp_path, "t.vert", "#version 330 core\nin vec2 p;\nvoid main() { gl_Position = vec4(p, 0.0, 1.0); }\n")
-    write(tmp_path, "t.frag", '#version 330 core\n#include "broken.glsl"\nout vec4 c;\nvoid main() { c = vec4(broken()); }\n')
+    write(
+        tmp_path,
+        "t.frag",
+        '#version 330 core\n#include "broken.glsl"\nout vec4 c;\nvoid main() { c = vec4(broken()); }\n',
+    )
     monkeypatch.setenv("PARALLAX_SHADER_DIR", str(tmp_path))
     assert shader_dir() == tmp_path
     with pytest.raises(UserError, match=r"broken\.glsl:1"):
@@ -59,8 +65,10 @@ def test_compile_error_points_at_the_included_file(gl_ctx, tmp_path, monkeypatch
 
 
 def test_explain_compile_error_maps_source_numbers():
-    assert explain_compile_error("0:12(3): error: x\n1:4(1): error: y", ["a.frag", "b.glsl"]) == \
-        "a.frag:12(3): error: x\nb.glsl:4(1): error: y"
+    assert (
+        explain_compile_error("0:12(3): error: x\n1:4(1): error: y", ["a.frag", "b.glsl"])
+        == "a.frag:12(3): error: x\nb.glsl:4(1): error: y"
+    )
 
 
 def test_every_program_is_compiled_from_the_shader_folder(gl_ctx, tmp_path, monkeypatch):

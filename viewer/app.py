@@ -50,10 +50,10 @@ if TYPE_CHECKING:
     from viewer.geometry import SurfaceMesh
     from viewer.scene import Scene
 
-KEY_HELP = __doc__[__doc__.index("Keys"):]
+KEY_HELP = __doc__[__doc__.index("Keys") :]
 LIGHT_ORBIT_DEG_PER_S = 40.0
 POLAR_LIMIT = 89.0
-PLANAR_COS = 0.9998    # every normal within ~1 deg of the mean: a flat asset, seen from its front only
+PLANAR_COS = 0.9998  # every normal within ~1 deg of the mean: a flat asset, seen from its front only
 FRAME_TIME_SMOOTHING = 0.1  # weight of the newest frame in the HUD's running mean
 
 
@@ -111,6 +111,7 @@ class ViewState:
 
     def record_times(self, frame_ms: float | None = None, draw_ms: float | None = None) -> None:
         """Fold one frame's times (ms; None = not measured) into the HUD's running means."""
+
         def mean(old, new):
             if new is None or not np.isfinite(new) or new <= 0.0:
                 return old
@@ -132,8 +133,16 @@ class ViewState:
             parts.append(f"steps {s.refine_steps}")
         if t.cone:
             parts.append(f"cone steps {s.cone_steps}")
-        toggles = [name for name, on in (("shadows", s.shadows), ("lod fade", s.lod_fade),
-                                         ("depth offset", s.depth_offset), ("probe", s.probe)) if on]
+        toggles = [
+            name
+            for name, on in (
+                ("shadows", s.shadows),
+                ("lod fade", s.lod_fade),
+                ("depth offset", s.depth_offset),
+                ("probe", s.probe),
+            )
+            if on
+        ]
         if s.shadows:
             toggles[0] = f"shadows {s.shadow_strength:.2f}"
         if toggles:
@@ -144,8 +153,10 @@ class ViewState:
         parts.append(f"cam {self.polar_deg:.0f}/{self.azimuth_deg:.0f} deg")
         parts.append(f"light {s.light_azimuth_deg % 360:.0f}{' auto' if self.light_auto else ''}")
         if self.frame_ms is not None or self.draw_ms is not None:
-            times = [f"{self.draw_ms:.2f} ms draw" if self.draw_ms is not None else None,
-                     f"{self.frame_ms:.1f} ms frame" if self.frame_ms is not None else None]
+            times = [
+                f"{self.draw_ms:.2f} ms draw" if self.draw_ms is not None else None,
+                f"{self.frame_ms:.1f} ms frame" if self.frame_ms is not None else None,
+            ]
             parts.append(" / ".join(t for t in times if t))
         return "  |  ".join(parts)
 
@@ -172,7 +183,9 @@ def apply_action(state: ViewState, action: str, scene_discard: bool = True) -> V
         low = int(np.clip(s.min_layers + (1 if action == "min_layers_up" else -1), 1, s.max_layers))
         state.settings = s.replace(min_layers=low)
     elif action in ("steps_up", "steps_down"):
-        state.settings = s.replace(refine_steps=int(np.clip(s.refine_steps + (1 if action == "steps_up" else -1), 0, 32)))
+        state.settings = s.replace(
+            refine_steps=int(np.clip(s.refine_steps + (1 if action == "steps_up" else -1), 0, 32))
+        )
     elif action in ("debug_next", "debug_prev"):
         i = DEBUG_VIEWS.index(s.debug_view) + (1 if action == "debug_next" else -1)
         state.settings = s.replace(debug_view=DEBUG_VIEWS[i % len(DEBUG_VIEWS)])
@@ -217,17 +230,35 @@ def build_keymap(keys: type) -> dict[tuple[int, bool], str]:
     table = [(f"NUMBER_{t.key}", False, f"technique:{t.name}") for t in TECHNIQUES]
     table += [(f"NUMPAD_{t.key}", False, f"technique:{t.name}") for t in TECHNIQUES]
     table += [
-        ("EQUAL", False, "scale_up"), ("EQUAL", True, "scale_up"), ("MINUS", False, "scale_down"),
-        ("RIGHT_BRACKET", False, "layers_up"), ("LEFT_BRACKET", False, "layers_down"),
-        ("RIGHT_BRACKET", True, "min_layers_up"), ("LEFT_BRACKET", True, "min_layers_down"),
-        ("PERIOD", False, "steps_up"), ("COMMA", False, "steps_down"),
-        ("D", False, "debug_next"), ("D", True, "debug_prev"),
-        ("L", False, "light_auto"), ("LEFT", False, "light_left"), ("RIGHT", False, "light_right"),
-        ("UP", False, "light_up"), ("DOWN", False, "light_down"),
-        ("N", False, "normal_map"), ("C", False, "discard"), ("SPACE", False, "reset"), ("H", False, "high"),
-        ("S", False, "shadows"), ("K", False, "shadow_strength_down"), ("K", True, "shadow_strength_up"),
-        ("F", False, "lod_fade"), ("O", False, "depth_offset"), ("B", False, "probe"),
-        ("F12", False, "screenshot"), ("P", False, "screenshot"), ("F1", False, "help"),
+        ("EQUAL", False, "scale_up"),
+        ("EQUAL", True, "scale_up"),
+        ("MINUS", False, "scale_down"),
+        ("RIGHT_BRACKET", False, "layers_up"),
+        ("LEFT_BRACKET", False, "layers_down"),
+        ("RIGHT_BRACKET", True, "min_layers_up"),
+        ("LEFT_BRACKET", True, "min_layers_down"),
+        ("PERIOD", False, "steps_up"),
+        ("COMMA", False, "steps_down"),
+        ("D", False, "debug_next"),
+        ("D", True, "debug_prev"),
+        ("L", False, "light_auto"),
+        ("LEFT", False, "light_left"),
+        ("RIGHT", False, "light_right"),
+        ("UP", False, "light_up"),
+        ("DOWN", False, "light_down"),
+        ("N", False, "normal_map"),
+        ("C", False, "discard"),
+        ("SPACE", False, "reset"),
+        ("H", False, "high"),
+        ("S", False, "shadows"),
+        ("K", False, "shadow_strength_down"),
+        ("K", True, "shadow_strength_up"),
+        ("F", False, "lod_fade"),
+        ("O", False, "depth_offset"),
+        ("B", False, "probe"),
+        ("F12", False, "screenshot"),
+        ("P", False, "screenshot"),
+        ("F1", False, "help"),
     ]
     out = {}
     for name, shift, action in table:
@@ -310,12 +341,24 @@ class ParallaxWindow(moderngl_window.WindowConfig):
         except (moderngl.Error, AttributeError):  # no timer queries on this GL: frame interval only
             self.timer = None
         self.overlay = TextOverlay(self.ctx)
-        scale = self.scene.height_scale if self.initial_settings.height_scale is None else self.initial_settings.height_scale
-        self.state = ViewState(lookup_technique(self.initial_technique).name,
-                               self.initial_settings.replace(height_scale=scale), scale,
-                               high_available=self.high is not None)
-        self.state.defaults = {"polar_deg": self.state.polar_deg, "azimuth_deg": 0.0, "zoom": 1.0,
-                               "settings": self.state.settings, "height_scale": scale}
+        scale = (
+            self.scene.height_scale
+            if self.initial_settings.height_scale is None
+            else self.initial_settings.height_scale
+        )
+        self.state = ViewState(
+            lookup_technique(self.initial_technique).name,
+            self.initial_settings.replace(height_scale=scale),
+            scale,
+            high_available=self.high is not None,
+        )
+        self.state.defaults = {
+            "polar_deg": self.state.polar_deg,
+            "azimuth_deg": 0.0,
+            "zoom": 1.0,
+            "settings": self.state.settings,
+            "height_scale": scale,
+        }
         self.keymap = build_keymap(self.wnd.keys)
         self._update_title()
 
@@ -337,7 +380,7 @@ class ParallaxWindow(moderngl_window.WindowConfig):
         s.polar_deg = float(np.clip(s.polar_deg - dy * 0.4, 0.0 if self.planar else -limit, limit))
 
     def on_mouse_scroll_event(self, x_offset: float, y_offset: float) -> None:
-        self.state.zoom = float(np.clip(self.state.zoom * (1.1 ** y_offset), 0.2, 20.0))
+        self.state.zoom = float(np.clip(self.state.zoom * (1.1**y_offset), 0.2, 20.0))
 
     def on_resize(self, width: int, height: int) -> None:
         pass  # moderngl-window has set the viewport (in framebuffer pixels, HiDPI-aware)
@@ -350,7 +393,9 @@ class ParallaxWindow(moderngl_window.WindowConfig):
     def on_render(self, time_s: float, frame_time: float) -> None:
         s = self.state
         if s.light_auto:
-            s.settings = s.settings.replace(light_azimuth_deg=s.settings.light_azimuth_deg + LIGHT_ORBIT_DEG_PER_S * frame_time)
+            s.settings = s.settings.replace(
+                light_azimuth_deg=s.settings.light_azimuth_deg + LIGHT_ORBIT_DEG_PER_S * frame_time
+            )
         fbo = self.wnd.fbo
         fbo.use()
         fbo.viewport = self.wnd.viewport
@@ -381,7 +426,9 @@ class ParallaxWindow(moderngl_window.WindowConfig):
         data = self.wnd.fbo.read(viewport=(0, 0, width, height), components=3)
         pixels = np.frombuffer(data, np.uint8).reshape(height, width, 3)[::-1].astype(np.float32) / 255.0
         if path is None:
-            path = os.path.join(self.screenshot_dir, f"parallax-{self.state.technique}-{time.strftime('%Y%m%d-%H%M%S')}.png")
+            path = os.path.join(
+                self.screenshot_dir, f"parallax-{self.state.technique}-{time.strftime('%Y%m%d-%H%M%S')}.png"
+            )
         write_png(path, pixels, bits=8)
         print(f"screenshot: {path}")
         return path
@@ -390,19 +437,37 @@ class ParallaxWindow(moderngl_window.WindowConfig):
         self.wnd.title = f"parallax view: {self.scene.name}: {self.state.status_line()}"
 
 
-def window_class(scene: Scene, technique: str = "pom", settings: RenderSettings | None = None,
-                 screenshot_dir: str = ".", high: SurfaceMesh | None = None) -> type:
+def window_class(
+    scene: Scene,
+    technique: str = "pom",
+    settings: RenderSettings | None = None,
+    screenshot_dir: str = ".",
+    high: SurfaceMesh | None = None,
+) -> type:
     """A :class:`ParallaxWindow` subclass bound to one scene (moderngl-window instantiates it);
     ``high``: the high-poly SurfaceMesh the H key shows (:func:`viewer.highpoly.load_high`)."""
-    return type("ParallaxView", (ParallaxWindow,), {
-        "scene": scene, "initial_technique": lookup_technique(technique).name,
-        "initial_settings": settings or RenderSettings(), "screenshot_dir": screenshot_dir,
-        "title": f"parallax view: {scene.name}", "high": high,
-    })
+    return type(
+        "ParallaxView",
+        (ParallaxWindow,),
+        {
+            "scene": scene,
+            "initial_technique": lookup_technique(technique).name,
+            "initial_settings": settings or RenderSettings(),
+            "screenshot_dir": screenshot_dir,
+            "title": f"parallax view: {scene.name}",
+            "high": high,
+        },
+    )
 
 
-def run_viewer(scene: Scene, technique: str = "pom", settings: RenderSettings | None = None,
-               size: tuple[int, int] = (1100, 800), window: str = "pyglet", high: SurfaceMesh | None = None) -> int:
+def run_viewer(
+    scene: Scene,
+    technique: str = "pom",
+    settings: RenderSettings | None = None,
+    size: tuple[int, int] = (1100, 800),
+    window: str = "pyglet",
+    high: SurfaceMesh | None = None,
+) -> int:
     """Open the window and run until it is closed. Returns 0."""
     from viewer.context import window_config_instance
 

@@ -26,8 +26,9 @@ def spherical_direction(polar_deg: float, azimuth_deg: float) -> np.ndarray:
     return np.array([math.sin(t) * math.sin(p), -math.sin(t) * math.cos(p), math.cos(t)])
 
 
-def look_at(eye: Sequence[float] | np.ndarray, target: Sequence[float] | np.ndarray,
-            up: Sequence[float] | np.ndarray) -> np.ndarray:
+def look_at(
+    eye: Sequence[float] | np.ndarray, target: Sequence[float] | np.ndarray, up: Sequence[float] | np.ndarray
+) -> np.ndarray:
     """World -> view matrix (right-handed, the camera looks down its -Z).
 
     Returns
@@ -91,7 +92,8 @@ class OrbitCamera:
     def eye(self) -> np.ndarray:
         """(3,) float64 eye position, world."""
         return np.asarray(self.target, dtype=np.float64) + self.distance * spherical_direction(
-            self.polar_deg, self.azimuth_deg)
+            self.polar_deg, self.azimuth_deg
+        )
 
     @property
     def up(self) -> np.ndarray:

@@ -100,7 +100,7 @@ def border_distance(ids: np.ndarray) -> np.ndarray:
     for dr in (-1, 0, 1):
         for dc in (-1, 0, 1):
             if dr or dc:
-                border |= padded[1 + dr:1 + dr + h, 1 + dc:1 + dc + w] != ids
+                border |= padded[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w] != ids
     distance = ndimage.distance_transform_edt(~border)
     return np.where(ids >= 0, distance, 0.0).astype(np.float32)
 

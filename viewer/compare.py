@@ -75,15 +75,26 @@ def image_metrics(image: RenderResult, reference: RenderResult) -> dict[str, flo
         raise UserError("neither image covers a pixel: the camera does not see the surface")
     _, ssim_map = structural_similarity(image.color, reference.color, channel_axis=2, data_range=1.0, full=True)
     mae = np.abs(image.color - reference.color).mean(axis=2)
-    return {"ssim": float(ssim_map.mean(axis=2)[mask].mean()), "mae": float(mae[mask].mean()),
-            "pixels": int(mask.sum())}
+    return {
+        "ssim": float(ssim_map.mean(axis=2)[mask].mean()),
+        "mae": float(mae[mask].mean()),
+        "pixels": int(mask.sum()),
+    }
 
 
-def compare_scene(ctx: moderngl.Context, scene: Scene, angles: Sequence[float] = DEFAULT_ANGLES, size: int = 256,
-                  techniques: Sequence[str] = TECHNIQUE_NAMES, settings: RenderSettings | None = None,
-                  azimuth: float = 0.0, frames: int = 3, displaced_grid: int = 512, high: SurfaceMesh | None = None,
-                  displaced_triangles: int | None = None
-                  ) -> tuple[list[dict[str, Any]], dict[tuple[str, float], RenderResult]]:
+def compare_scene(
+    ctx: moderngl.Context,
+    scene: Scene,
+    angles: Sequence[float] = DEFAULT_ANGLES,
+    size: int = 256,
+    techniques: Sequence[str] = TECHNIQUE_NAMES,
+    settings: RenderSettings | None = None,
+    azimuth: float = 0.0,
+    frames: int = 3,
+    displaced_grid: int = 512,
+    high: SurfaceMesh | None = None,
+    displaced_triangles: int | None = None,
+) -> tuple[list[dict[str, Any]], dict[tuple[str, float], RenderResult]]:
     """Render every technique at every angle and measure it against the reference (``high`` when
     a high-poly mesh is given, else ``displaced``).
 
@@ -138,10 +149,14 @@ def compare_scene(ctx: moderngl.Context, scene: Scene, angles: Sequence[float] =
                 shadows = row_settings.shadows and high is None  # the high-poly has no shadow pass
                 if shadows not in references:
                     references[shadows] = render_offscreen(
-                        renderer, reference_name, camera, (size, size), settings.replace(shadows=shadows), target)
+                        renderer, reference_name, camera, (size, size), settings.replace(shadows=shadows), target
+                    )
                 reference = references[shadows]
-                result = reference if name == reference_name else \
-                    render_offscreen(renderer, base, camera, (size, size), row_settings, target)
+                result = (
+                    reference
+                    if name == reference_name
+                    else render_offscreen(renderer, base, camera, (size, size), row_settings, target)
+                )
                 images[name, float(angle)] = result
                 metrics = image_metrics(result, reference)
                 covered = max(int(result.surface.sum()), 1)
@@ -149,27 +164,45 @@ def compare_scene(ctx: moderngl.Context, scene: Scene, angles: Sequence[float] =
                     samples, where = renderer.vertex_count(base) / covered, "vertex"
                 else:
                     samples, where = result.mean_samples, "fragment"
-                rows.append({
-                    "technique": name, "base": base.name, "toggles": sorted(toggles),
-                    "angle": float(angle), "ssim": metrics["ssim"], "mae": metrics["mae"],
-                    "samples_per_pixel": float(samples), "samples_in": where,
-                    "frame_ms": frame_time_ms(renderer, base, camera, (size, size), row_settings, frames, target)
-                    if frames else None,
-                    "coverage": float(result.coverage.mean()),
-                    "reference": name == reference_name,
-                })
+                rows.append(
+                    {
+                        "technique": name,
+                        "base": base.name,
+                        "toggles": sorted(toggles),
+                        "angle": float(angle),
+                        "ssim": metrics["ssim"],
+                        "mae": metrics["mae"],
+                        "samples_per_pixel": float(samples),
+                        "samples_in": where,
+                        "frame_ms": frame_time_ms(renderer, base, camera, (size, size), row_settings, frames, target)
+                        if frames
+                        else None,
+                        "coverage": float(result.coverage.mean()),
+                        "reference": name == reference_name,
+                    }
+                )
     finally:
         target.release()
         renderer.release()
     return rows, images
 
 
-def compare(source: str | os.PathLike | Scene | None, out_dir: str | os.PathLike,
-            angles: Sequence[float] = DEFAULT_ANGLES, size: int = 256, techniques: Sequence[str] = TECHNIQUE_NAMES,
-            settings: RenderSettings | None = None, azimuth: float = 0.0, frames: int = 3,
-            ctx: moderngl.Context | None = None, quiet: bool = False, displaced_grid: int = 512,
-            high: SurfaceMesh | None = None, displaced_triangles: int | None = None,
-            **scene_options: Any) -> dict[str, Any]:
+def compare(
+    source: str | os.PathLike | Scene | None,
+    out_dir: str | os.PathLike,
+    angles: Sequence[float] = DEFAULT_ANGLES,
+    size: int = 256,
+    techniques: Sequence[str] = TECHNIQUE_NAMES,
+    settings: RenderSettings | None = None,
+    azimuth: float = 0.0,
+    frames: int = 3,
+    ctx: moderngl.Context | None = None,
+    quiet: bool = False,
+    displaced_grid: int = 512,
+    high: SurfaceMesh | None = None,
+    displaced_triangles: int | None = None,
+    **scene_options: Any,
+) -> dict[str, Any]:
     """The ``parallax compare`` command as a library function (``parallax demo`` calls it).
 
     Parameters
@@ -205,8 +238,10 @@ def compare(source: str | os.PathLike | Scene | None, out_dir: str | os.PathLike
         scene = flat_albedo_scene(scene)
         reference_text = f"high: {reference.description}, smooth normals, flat albedo, no shadows"
     else:
-        reference_text = ("displaced (no --high given and no stored reference mesh in the asset): real "
-                          "geometry and depth; with shadows, shadow-mapped (PCSS)")
+        reference_text = (
+            "displaced (no --high given and no stored reference mesh in the asset): real "
+            "geometry and depth; with shadows, shadow-mapped (PCSS)"
+        )
     if not quiet:
         print(f"reference: {reference_text}")
     os.makedirs(out_dir, exist_ok=True)
@@ -214,9 +249,19 @@ def compare(source: str | os.PathLike | Scene | None, out_dir: str | os.PathLike
     own_ctx = ctx is None
     ctx = ctx or standalone_context()
     try:
-        rows, images = compare_scene(ctx, scene, angles, size, techniques, settings, azimuth, frames, displaced_grid,
-                                     high=reference.mesh if reference is not None else None,
-                                     displaced_triangles=displaced_triangles)
+        rows, images = compare_scene(
+            ctx,
+            scene,
+            angles,
+            size,
+            techniques,
+            settings,
+            azimuth,
+            frames,
+            displaced_grid,
+            high=reference.mesh if reference is not None else None,
+            displaced_triangles=displaced_triangles,
+        )
         gl_info = {"renderer": ctx.info.get("GL_RENDERER"), "version": ctx.info.get("GL_VERSION")}
     finally:
         if own_ctx:
@@ -234,16 +279,20 @@ def compare(source: str | os.PathLike | Scene | None, out_dir: str | os.PathLike
         "source": str(source) if not isinstance(source, Scene) and source is not None else scene.name,
         "maps": scene.maps.sources,
         "height_scale_uv": scene.height_scale if settings.height_scale is None else settings.height_scale,
-        "size": int(size), "angles": [float(a) for a in angles], "azimuth": float(azimuth),
+        "size": int(size),
+        "angles": [float(a) for a in angles],
+        "azimuth": float(azimuth),
         "settings": asdict(settings),
         "gl": gl_info,
         "reference": reference_name,
-        "metrics": {"ssim": f"mean SSIM vs {reference_name} over covered pixels (1 = identical)",
-                    "mae": "mean |rgb - reference| (sRGB, [0, 1]) over covered pixels",
-                    "samples_per_pixel": "depth-map reads per covered pixel (a cone step: one fetch of depth "
-                                         "and cone ratio; shadow rays included)",
-                    "reference": reference_text,
-                    "frame_ms": "median frame time with glFinish"},
+        "metrics": {
+            "ssim": f"mean SSIM vs {reference_name} over covered pixels (1 = identical)",
+            "mae": "mean |rgb - reference| (sRGB, [0, 1]) over covered pixels",
+            "samples_per_pixel": "depth-map reads per covered pixel (a cone step: one fetch of depth "
+            "and cone ratio; shadow rays included)",
+            "reference": reference_text,
+            "frame_ms": "median frame time with glFinish",
+        },
         "results": rows,
         "summary": summarize(rows),
         "files": files,
@@ -271,13 +320,20 @@ def summarize(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, float]]:
     out = {}
     for name in dict.fromkeys(r["technique"] for r in rows):
         mine = [r for r in rows if r["technique"] == name]
-        out[name] = {k: float(np.mean([r[k] for r in mine])) if all(r[k] is not None for r in mine) else None
-                     for k in ("ssim", "mae", "samples_per_pixel", "frame_ms")}
+        out[name] = {
+            k: float(np.mean([r[k] for r in mine])) if all(r[k] is not None for r in mine) else None
+            for k in ("ssim", "mae", "samples_per_pixel", "frame_ms")
+        }
     return out
 
 
-def print_table(rows: Sequence[dict[str, Any]], names: Sequence[str], angles: Sequence[float],
-                renderer_name: str | None = None, reference: str = REFERENCE) -> None:
+def print_table(
+    rows: Sequence[dict[str, Any]],
+    names: Sequence[str],
+    angles: Sequence[float],
+    renderer_name: str | None = None,
+    reference: str = REFERENCE,
+) -> None:
     """The comparison as a rich table on stdout: SSIM / MAE per angle, mean cost."""
     from rich.console import Console
     from rich.table import Table
@@ -311,8 +367,15 @@ def _font(size):
         return ImageFont.load_default()
 
 
-def write_grid(path: str, images: dict[tuple[str, float], RenderResult], rows: Sequence[dict[str, Any]],
-               names: Sequence[str], angles: Sequence[float], title: str = "", reference: str = REFERENCE) -> str:
+def write_grid(
+    path: str,
+    images: dict[tuple[str, float], RenderResult],
+    rows: Sequence[dict[str, Any]],
+    names: Sequence[str],
+    angles: Sequence[float],
+    title: str = "",
+    reference: str = REFERENCE,
+) -> str:
     """A labelled grid: one row per technique, one column per angle, metrics under each cell.
 
     Parameters
@@ -363,8 +426,11 @@ def plot_error_vs_cost(path: str, rows: Sequence[dict[str, Any]], title: str = "
     import matplotlib.pyplot as plt
 
     angles = list(dict.fromkeys(r["angle"] for r in rows))
-    names = [n for n in dict.fromkeys(r["technique"] for r in rows)
-             if not any(r["technique"] == n and r.get("reference", n == REFERENCE) for r in rows)]
+    names = [
+        n
+        for n in dict.fromkeys(r["technique"] for r in rows)
+        if not any(r["technique"] == n and r.get("reference", n == REFERENCE) for r in rows)
+    ]
     reference = next((r["technique"] for r in rows if r.get("reference")), REFERENCE)
     fig, axes = plt.subplots(1, len(angles), figsize=(3.6 * len(angles), 3.8), sharey=True, squeeze=False)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -377,14 +443,25 @@ def plot_error_vs_cost(path: str, rows: Sequence[dict[str, Any]], title: str = "
             r = by[name, angle]
             base, toggles = r.get("base", name), tuple(r.get("toggles", ()))
             color = colors[bases.index(base) % len(colors)]
-            ax.scatter(r["samples_per_pixel"], r["mae"], color=color, marker=markers[toggle_sets.index(toggles) % len(markers)],
-                       label=name, zorder=3)
-            ax.annotate(name, (r["samples_per_pixel"], r["mae"]), fontsize=7, xytext=(3, 3),
-                        textcoords="offset points")
+            ax.scatter(
+                r["samples_per_pixel"],
+                r["mae"],
+                color=color,
+                marker=markers[toggle_sets.index(toggles) % len(markers)],
+                label=name,
+                zorder=3,
+            )
+            ax.annotate(name, (r["samples_per_pixel"], r["mae"]), fontsize=7, xytext=(3, 3), textcoords="offset points")
             plain = by.get((base, angle))
             if toggles and plain is not None:
-                ax.plot([plain["samples_per_pixel"], r["samples_per_pixel"]], [plain["mae"], r["mae"]],
-                        color=color, alpha=0.4, linewidth=1, zorder=2)
+                ax.plot(
+                    [plain["samples_per_pixel"], r["samples_per_pixel"]],
+                    [plain["mae"], r["mae"]],
+                    color=color,
+                    alpha=0.4,
+                    linewidth=1,
+                    zorder=2,
+                )
         ax.set_title(f"{angle:g}° from the normal", fontsize=10)
         ax.set_xlabel("depth samples per pixel")
         ax.grid(alpha=0.3)

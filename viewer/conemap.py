@@ -44,7 +44,8 @@ def cache_dir() -> str | None:
     if os.environ.get("PARALLAX_CONE_CACHE", "1") == "0":
         return None
     root = os.environ.get("PARALLAX_CACHE_DIR") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "parallax")
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "parallax"
+    )
     return os.path.join(root, "cone")
 
 
@@ -119,9 +120,12 @@ def cone_values(maps: MaterialMaps, tile: bool = True) -> np.ndarray:
     if maps.cone is not None:
         if maps.cone.shape == maps.depth.shape:
             return np.sqrt(np.clip(maps.cone, 0.0, 1.0)).astype(np.float32)
-        warnings.warn(f"cone map {maps.cone.shape[1]}x{maps.cone.shape[0]} does not match the depth map "
-                      f"{maps.depth.shape[1]}x{maps.depth.shape[0]}; baking one from the depth map",
-                      ViewerWarning, stacklevel=2)
+        warnings.warn(
+            f"cone map {maps.cone.shape[1]}x{maps.cone.shape[0]} does not match the depth map "
+            f"{maps.depth.shape[1]}x{maps.depth.shape[0]}; baking one from the depth map",
+            ViewerWarning,
+            stacklevel=2,
+        )
     return baked_cone_values(maps.depth, tile)
 
 

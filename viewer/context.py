@@ -13,8 +13,10 @@ import moderngl
 from pipeline.errors import UserError
 
 GL_REQUIRE = 330
-INSTALL_HINT = ("install an OpenGL 3.3 driver with EGL: on Debian/Ubuntu "
-                "`apt-get install libegl1 libgl1-mesa-dri libegl-mesa0` (Mesa llvmpipe works without a GPU)")
+INSTALL_HINT = (
+    "install an OpenGL 3.3 driver with EGL: on Debian/Ubuntu "
+    "`apt-get install libegl1 libgl1-mesa-dri libegl-mesa0` (Mesa llvmpipe works without a GPU)"
+)
 
 
 def standalone_context(require: int = GL_REQUIRE) -> moderngl.Context:
@@ -42,12 +44,15 @@ def standalone_context(require: int = GL_REQUIRE) -> moderngl.Context:
             return moderngl.create_standalone_context(backend=backend, require=require)
         except Exception as exc:  # glcontext raises plain Exception subclasses per backend
             failures.append(f"{backend or 'default'}: {exc}".strip())
-    raise UserError(f"cannot create an OpenGL {require // 100}.{require % 100 // 10} context "
-                    f"({'; '.join(failures)}); {INSTALL_HINT}")
+    raise UserError(
+        f"cannot create an OpenGL {require // 100}.{require % 100 // 10} context "
+        f"({'; '.join(failures)}); {INSTALL_HINT}"
+    )
 
 
-def window_config_instance(config_cls: type, window: str = "pyglet", size: tuple[int, int] | None = None,
-                           backend: str | None = None) -> Any:
+def window_config_instance(
+    config_cls: type, window: str = "pyglet", size: tuple[int, int] | None = None, backend: str | None = None
+) -> Any:
     """Open a moderngl-window ``WindowConfig`` (its window and context) without entering the loop.
 
     Parameters
@@ -77,14 +82,15 @@ def window_config_instance(config_cls: type, window: str = "pyglet", size: tuple
     except UserError:
         raise
     except ImportError as exc:
-        raise UserError(f"the {window!r} window backend is not installed ({exc}): "
-                        f"pip install {window}") from exc
+        raise UserError(f"the {window!r} window backend is not installed ({exc}): pip install {window}") from exc
     except Exception as exc:  # window toolkits raise their own types (pyglet: NoSuchDisplayException)
         if window == "headless":
             raise UserError(f"cannot create a headless window ({exc}); {INSTALL_HINT}") from exc
-        raise UserError(f"cannot open a {window} window ({type(exc).__name__}: {exc}); a window needs a "
-                        "display (and an OpenGL 3.3 driver); without one use `parallax render` or "
-                        "`parallax compare`") from exc
+        raise UserError(
+            f"cannot open a {window} window ({type(exc).__name__}: {exc}); a window needs a "
+            "display (and an OpenGL 3.3 driver); without one use `parallax render` or "
+            "`parallax compare`"
+        ) from exc
 
 
 def gl_error(ctx: moderngl.Context) -> str:

@@ -46,7 +46,7 @@ def weld_corners(positions: np.ndarray) -> np.ndarray:
     if len(p) == 0:
         return np.zeros(0, np.int64)
     size = float(np.ptp(p, axis=0).max()) or 1.0
-    keys = np.round((p - p.min(axis=0)) / size * 10.0 ** WELD_DECIMALS).astype(np.int64)
+    keys = np.round((p - p.min(axis=0)) / size * 10.0**WELD_DECIMALS).astype(np.int64)
     return np.unique(keys, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
 
 
@@ -79,9 +79,9 @@ def subdivided_weld_keys(corner_group: np.ndarray, faces: np.ndarray, level: int
     if level == 1:
         return groups[f].reshape(-1) if len(f) else np.zeros(0, np.int64)
     bary, _ = barycentric_pattern(level)
-    weights = np.rint(bary * level).astype(np.int64)                   # (p, 3)
+    weights = np.rint(bary * level).astype(np.int64)  # (p, 3)
     m, p = len(f), len(weights)
-    g = groups[f]                                                      # (m, 3)
+    g = groups[f]  # (m, 3)
     nonzero = (weights > 0).sum(axis=1)
     keys = np.empty((m, p), np.int64)
     n_groups = int(groups.max()) + 1 if len(groups) else 0
@@ -92,8 +92,8 @@ def subdivided_weld_keys(corner_group: np.ndarray, faces: np.ndarray, level: int
     edge_points = np.nonzero(nonzero == 2)[0]
     # the two corners of each edge point, and its weight on each
     ends = np.sort(np.argsort(weights[edge_points] == 0, axis=1, kind="stable")[:, :2], axis=1)  # (e, 2)
-    ga, gb = g[:, ends[:, 0]], g[:, ends[:, 1]]                        # (m, e)
-    wb = weights[edge_points, ends[:, 1]][None, :]                     # weight on corner b
+    ga, gb = g[:, ends[:, 0]], g[:, ends[:, 1]]  # (m, e)
+    wb = weights[edge_points, ends[:, 1]][None, :]  # weight on corner b
     lo, hi = np.minimum(ga, gb), np.maximum(ga, gb)
     w_hi = np.where(gb >= ga, wb, level - wb)
     pair = lo * n_groups + hi
@@ -148,13 +148,15 @@ def group_mean(values: np.ndarray, group: np.ndarray) -> np.ndarray:
     count = np.bincount(group).astype(np.float64)
     if values.ndim == 1:
         return (np.bincount(group, weights=values) / count)[group]
-    sums = np.stack([np.bincount(group, weights=values[:, k], minlength=len(count))
-                     for k in range(values.shape[1])], axis=1)
+    sums = np.stack(
+        [np.bincount(group, weights=values[:, k], minlength=len(count)) for k in range(values.shape[1])], axis=1
+    )
     return (sums / count[:, None])[group]
 
 
-def displacement_attributes(mesh: SurfaceMesh, depth: np.ndarray, weld: np.ndarray | None,
-                            repeat: bool = False) -> np.ndarray:
+def displacement_attributes(
+    mesh: SurfaceMesh, depth: np.ndarray, weld: np.ndarray | None, repeat: bool = False
+) -> np.ndarray:
     """Per-vertex depth and displacement direction of the displaced reference, welded.
 
     Parameters
@@ -208,8 +210,9 @@ def boundary_edges(faces: np.ndarray, vertex_group: np.ndarray | None = None) ->
     return unique[count == 1]
 
 
-def displaced_positions(mesh: SurfaceMesh, attributes: np.ndarray, displace_scale: float,
-                        reference_depth: float = 0.0) -> np.ndarray:
+def displaced_positions(
+    mesh: SurfaceMesh, attributes: np.ndarray, displace_scale: float, reference_depth: float = 0.0
+) -> np.ndarray:
     """Where the vertex shader puts each vertex (for tests and checks): (n, 3) float64.
 
     ``position - direction * (depth - reference_depth) * displace_scale`` (shaders/surface.vert).
@@ -223,8 +226,9 @@ def displaced_vertex_data(mesh: SurfaceMesh, attributes: np.ndarray) -> np.ndarr
     return np.ascontiguousarray(np.hstack([mesh.interleaved(), attributes]), dtype=np.float32)
 
 
-def displaced_reference(scene: Scene, grid: int, budget: int | None = None,
-                        weld_seams: bool = True) -> tuple[SurfaceMesh, np.ndarray, np.ndarray | None]:
+def displaced_reference(
+    scene: Scene, grid: int, budget: int | None = None, weld_seams: bool = True
+) -> tuple[SurfaceMesh, np.ndarray, np.ndarray | None]:
     """The displaced reference of a scene: dense mesh, welded vertex attributes and weld ids.
 
     Parameters

@@ -44,8 +44,9 @@ class SurfaceMesh:
 
     def interleaved(self) -> np.ndarray:
         """(n, 12) float32 vertex buffer in ``VERTEX_FORMAT`` order."""
-        return np.ascontiguousarray(np.hstack([self.positions, self.normals, self.uvs, self.tangents]),
-                                    dtype=np.float32)
+        return np.ascontiguousarray(
+            np.hstack([self.positions, self.normals, self.uvs, self.tangents]), dtype=np.float32
+        )
 
     @property
     def bounds(self) -> tuple[np.ndarray, float]:
@@ -68,8 +69,7 @@ def plane_mesh() -> SurfaceMesh:
 
     u = x + 0.5, v = y + 0.5, so one object unit is one UV unit; T = +X, B = +Y, w = +1.
     """
-    corners = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5],
-                        [-0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]], dtype=np.float32)
+    corners = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]], dtype=np.float32)
     return _flat_patch(corners, np.arange(6, dtype=np.uint32).reshape(2, 3))
 
 
@@ -145,11 +145,11 @@ def subdivide_mesh(mesh: SurfaceMesh, level: int) -> SurfaceMesh:
     level = int(level)
     if level <= 1:
         return mesh
-    bary, local = barycentric_pattern(level)          # (p, 3), (q, 3)
+    bary, local = barycentric_pattern(level)  # (p, 3), (q, 3)
     f = mesh.faces.astype(np.int64)
 
     def interp(attr):
-        corners = attr[f].astype(np.float64)           # (m, 3, k)
+        corners = attr[f].astype(np.float64)  # (m, 3, k)
         return np.einsum("pc,mck->mpk", bary, corners).reshape(-1, attr.shape[1])
 
     positions = interp(mesh.positions)
@@ -160,8 +160,13 @@ def subdivide_mesh(mesh: SurfaceMesh, level: int) -> SurfaceMesh:
     txyz /= np.maximum(np.linalg.norm(txyz, axis=1, keepdims=True), 1e-12)
     w = np.repeat(np.where(mesh.tangents[f[:, 0], 3] < 0, -1.0, 1.0), len(bary))
     faces = (local[None, :, :] + (np.arange(len(f)) * len(bary))[:, None, None]).reshape(-1, 3)
-    return SurfaceMesh(positions.astype(np.float32), normals.astype(np.float32), uvs.astype(np.float32),
-                       np.c_[txyz, w].astype(np.float32), faces.astype(np.uint32))
+    return SurfaceMesh(
+        positions.astype(np.float32),
+        normals.astype(np.float32),
+        uvs.astype(np.float32),
+        np.c_[txyz, w].astype(np.float32),
+        faces.astype(np.uint32),
+    )
 
 
 def with_uv_scale(mesh: SurfaceMesh, scale: float) -> SurfaceMesh:
@@ -173,8 +178,9 @@ def with_uv_scale(mesh: SurfaceMesh, scale: float) -> SurfaceMesh:
     return dataclasses.replace(mesh, uvs=(mesh.uvs * np.float32(scale)).astype(np.float32))
 
 
-def sphere_mesh(centre: Sequence[float] | np.ndarray, radius: float, rings: int = 48,
-                segments: int = 96) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def sphere_mesh(
+    centre: Sequence[float] | np.ndarray, radius: float, rings: int = 48, segments: int = 96
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A UV sphere: positions, outward unit normals and counter-clockwise faces.
 
     Parameters
@@ -191,7 +197,7 @@ def sphere_mesh(centre: Sequence[float] | np.ndarray, radius: float, rings: int 
     normals : (n, 3) float32
     faces : (m, 3) uint32
     """
-    theta = np.linspace(0.0, np.pi, rings + 1)            # from +Z down
+    theta = np.linspace(0.0, np.pi, rings + 1)  # from +Z down
     phi = np.linspace(0.0, 2.0 * np.pi, segments + 1)
     t, p = np.meshgrid(theta, phi, indexing="ij")
     normals = np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], axis=-1).reshape(-1, 3)

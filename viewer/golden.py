@@ -45,12 +45,12 @@ def golden_context() -> "moderngl.Context":
     """
     if not _GL_CONTEXT:
         from viewer.context import standalone_context
+
         _GL_CONTEXT.append(standalone_context())
     return _GL_CONTEXT[0]
 
 
-def render_golden_views(folder: Union[str, os.PathLike], size: int,
-                        ctx: Optional["moderngl.Context"] = None) -> dict:
+def render_golden_views(folder: Union[str, os.PathLike], size: int, ctx: Optional["moderngl.Context"] = None) -> dict:
     """Render an asset headless at :data:`GOLDEN_VIEWS` with the viewer.
 
     Parameters
@@ -107,8 +107,9 @@ def golden_ssim(image: np.ndarray, golden: np.ndarray) -> float:
     return float(full.mean(axis=2)[mask].mean())
 
 
-def check_golden(asset: CheckedAsset, config: CheckConfig, golden: Union[str, os.PathLike],
-                 update: bool = False) -> list:
+def check_golden(
+    asset: CheckedAsset, config: CheckConfig, golden: Union[str, os.PathLike], update: bool = False
+) -> list:
     """Render regression: headless renders at fixed cameras against golden images.
 
     Golden images live in ``GOLDEN/<asset name>/<view>.png`` (8-bit RGBA, alpha = coverage). Each
@@ -141,35 +142,70 @@ def check_golden(asset: CheckedAsset, config: CheckConfig, golden: Union[str, os
     try:
         renders = render_golden_views(asset.folder, size)
     except UserError as exc:
-        return [CheckResult("golden", "error", f"cannot render: {exc}",
-                            advice="install an OpenGL 3.3 driver (Mesa llvmpipe works), or drop --golden")]
+        return [
+            CheckResult(
+                "golden",
+                "error",
+                f"cannot render: {exc}",
+                advice="install an OpenGL 3.3 driver (Mesa llvmpipe works), or drop --golden",
+            )
+        ]
     if update:
         folder.mkdir(parents=True, exist_ok=True)
         for view, image in renders.items():
             write_png(folder / f"{view}.png", image, 8)
-        return [CheckResult("golden", "pass", f"{folder}: wrote {len(renders)} golden images ({size}x{size}); "
-                            "nothing compared", file=f"{name}/", details={"views": list(renders), "updated": True})]
+        return [
+            CheckResult(
+                "golden",
+                "pass",
+                f"{folder}: wrote {len(renders)} golden images ({size}x{size}); nothing compared",
+                file=f"{name}/",
+                details={"views": list(renders), "updated": True},
+            )
+        ]
     results = []
-    advice = ("the asset renders differently from its golden images: look at the _diff images; when the "
-              "change is intended, run again with --update-golden and commit the new images")
+    advice = (
+        "the asset renders differently from its golden images: look at the _diff images; when the "
+        "change is intended, run again with --update-golden and commit the new images"
+    )
     for view, image in renders.items():
         rel = f"{name}/{view}.png"
         path = folder / f"{view}.png"
         if not path.is_file():
-            results.append(make_result("golden", False, f"{rel}: no golden image in {folder}", file=rel,
-                                       advice="create the golden images with --update-golden"))
+            results.append(
+                make_result(
+                    "golden",
+                    False,
+                    f"{rel}: no golden image in {folder}",
+                    file=rel,
+                    advice="create the golden images with --update-golden",
+                )
+            )
             continue
         try:
             reference = read_image(path)
         except UserError as exc:
-            results.append(make_result("golden", False, f"{rel}: cannot read the golden image "
-                                       f"({one_line(exc.message)})", file=rel,
-                                       advice="re-create it with --update-golden"))
+            results.append(
+                make_result(
+                    "golden",
+                    False,
+                    f"{rel}: cannot read the golden image ({one_line(exc.message)})",
+                    file=rel,
+                    advice="re-create it with --update-golden",
+                )
+            )
             continue
         if reference.shape != image.shape:
-            results.append(make_result("golden", False, f"{rel}: golden is {reference.shape[1]}x{reference.shape[0]}x"
-                                       f"{reference.shape[2]}, the render {size}x{size}x4", file=rel,
-                                       advice="use the golden_size the goldens were made with, or update them"))
+            results.append(
+                make_result(
+                    "golden",
+                    False,
+                    f"{rel}: golden is {reference.shape[1]}x{reference.shape[0]}x"
+                    f"{reference.shape[2]}, the render {size}x{size}x4",
+                    file=rel,
+                    advice="use the golden_size the goldens were made with, or update them",
+                )
+            )
             continue
         ssim = golden_ssim(image, reference)
         ok = ssim >= config.golden_min_ssim
@@ -183,6 +219,5 @@ def check_golden(asset: CheckedAsset, config: CheckConfig, golden: Union[str, os
             strip[:, :, 3] = 1.0
             write_png(diff_dir / f"{view}.png", strip, 8)
             msg += f" below {config.golden_min_ssim}; diff image {diff_dir / (view + '.png')}"
-        results.append(make_result("golden", ok, msg, f"{ssim:.4f}", f">= {config.golden_min_ssim}", advice, rel,
-                                   ssim))
+        results.append(make_result("golden", ok, msg, f"{ssim:.4f}", f">= {config.golden_min_ssim}", advice, rel, ssim))
     return results

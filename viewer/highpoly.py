@@ -78,9 +78,13 @@ def high_surface_mesh(mesh: Mesh) -> SurfaceMesh:
     positions = np.asarray(mesh.positions, dtype=np.float64)
     faces = np.asarray(mesh.faces, dtype=np.int64)
     normals = smooth_normals(positions, faces, weld=True)
-    return SurfaceMesh(positions.astype(np.float32), normals.astype(np.float32),
-                       np.zeros((len(positions), 2), np.float32), orthogonal_tangents(normals),
-                       faces.astype(np.uint32))
+    return SurfaceMesh(
+        positions.astype(np.float32),
+        normals.astype(np.float32),
+        np.zeros((len(positions), 2), np.float32),
+        orthogonal_tangents(normals),
+        faces.astype(np.uint32),
+    )
 
 
 def load_high(path: str | os.PathLike, manifest: dict | None = None) -> HighReference:
@@ -105,12 +109,15 @@ def load_high(path: str | os.PathLike, manifest: dict | None = None) -> HighRefe
     recorded = ((manifest or {}).get("inputs") or {}).get("high") or {}
     expected = recorded.get("sha256")
     if expected and expected != mesh.sha256:
-        raise UserError(f"this is not the high-poly the asset was baked from: its sha256 is {mesh.sha256}, "
-                        f"the manifest records {recorded.get('path') or 'the high-poly'} with sha256 {expected}",
-                        str(path))
+        raise UserError(
+            f"this is not the high-poly the asset was baked from: its sha256 is {mesh.sha256}, "
+            f"the manifest records {recorded.get('path') or 'the high-poly'} with sha256 {expected}",
+            str(path),
+        )
     checked = "sha256 matches the manifest" if expected else "the manifest records no sha256 to check"
-    return HighReference(high_surface_mesh(mesh), str(path), mesh.sha256,
-                         f"high-poly {path} ({len(mesh.faces)} faces; {checked})")
+    return HighReference(
+        high_surface_mesh(mesh), str(path), mesh.sha256, f"high-poly {path} ({len(mesh.faces)} faces; {checked})"
+    )
 
 
 def stored_reference(manifest: dict | None) -> HighReference | None:
@@ -135,8 +142,9 @@ def stored_reference(manifest: dict | None) -> HighReference | None:
     expected = manifest["files"][REFERENCE_FILE_KEY].get("sha256")
     if expected and expected != mesh.sha256:
         raise UserError(f"the reference mesh's sha256 {mesh.sha256} differs from the {expected} asset.json lists", path)
-    return HighReference(high_surface_mesh(mesh), path, mesh.sha256,
-                         f"stored high-poly reference {path} ({len(mesh.faces)} faces)")
+    return HighReference(
+        high_surface_mesh(mesh), path, mesh.sha256, f"stored high-poly reference {path} ({len(mesh.faces)} faces)"
+    )
 
 
 def resolve_reference(scene: Scene, high: str | os.PathLike | None = None) -> HighReference | None:

@@ -113,8 +113,7 @@ def _read(spec, what):
     spec = MapSpec.parse(spec)
     head, sep, tail = spec.path.rpartition(":")
     if spec.channel is None and sep and head and not os.path.exists(spec.path) and os.path.isfile(head):
-        raise UserError(f"--{what}: unknown channel {tail!r} after ':': use FILE:r, FILE:g, FILE:b or FILE:a",
-                        head)
+        raise UserError(f"--{what}: unknown channel {tail!r} after ':': use FILE:r, FILE:g, FILE:b or FILE:a", head)
     pixels = read_image(spec.path, channel=spec.channel)
     if not np.all(np.isfinite(pixels)):
         raise UserError(f"{what} map has NaN or infinite values", spec.path)
@@ -164,13 +163,18 @@ def normal_from_pixels(pixels: np.ndarray, where: str, stacklevel: int = 2) -> n
     (h, w, 3) float32
     """
     if pixels.shape[2] < 3:
-        raise UserError(f"has {pixels.shape[2]} channel(s); a tangent-space normal map needs RGB "
-                        "(is this a height or depth map?)", where)
+        raise UserError(
+            f"has {pixels.shape[2]} channel(s); a tangent-space normal map needs RGB (is this a height or depth map?)",
+            where,
+        )
     rgb = np.ascontiguousarray(pixels[:, :, :3], dtype=np.float32)
     if float(rgb[:, :, 2].mean()) < 0.55:
-        warnings.warn(f"{where}: mean blue {rgb[:, :, 2].mean():.2f} is low for a tangent-space "
-                      "normal map (expected mostly > 0.5: z points out of the surface)", ViewerWarning,
-                      stacklevel=stacklevel)
+        warnings.warn(
+            f"{where}: mean blue {rgb[:, :, 2].mean():.2f} is low for a tangent-space "
+            "normal map (expected mostly > 0.5: z points out of the surface)",
+            ViewerWarning,
+            stacklevel=stacklevel,
+        )
     return rgb
 
 
@@ -219,8 +223,9 @@ def resample(pixels: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     from skimage.transform import resize
 
     shrink = shape[0] < pixels.shape[0] or shape[1] < pixels.shape[1]
-    out = resize(pixels, tuple(shape) + pixels.shape[2:], order=1, mode="edge",
-                 anti_aliasing=shrink, preserve_range=True)
+    out = resize(
+        pixels, tuple(shape) + pixels.shape[2:], order=1, mode="edge", anti_aliasing=shrink, preserve_range=True
+    )
     return out.astype(np.float32)
 
 
@@ -230,15 +235,21 @@ def _match_sizes(albedo, normal, depth, sources):
     An albedo at another resolution but the same aspect ratio is normal practice (colour is often
     authored larger) and passes silently; another aspect ratio suggests maps of different sets.
     """
-    given = {k: v.shape[:2] for k, v in (("albedo", albedo), ("normal", normal), ("depth", depth))
-             if sources[k] != "constant"}
+    given = {
+        k: v.shape[:2]
+        for k, v in (("albedo", albedo), ("normal", normal), ("depth", depth))
+        if sources[k] != "constant"
+    }
     notes = []
     if "normal" in given and "depth" in given and given["normal"] != given["depth"]:
         depth = resample(depth, given["normal"])
         notes.append(f"depth resampled to the normal map's {given['normal'][1]}x{given['normal'][0]}")
     base = given.get("normal", given.get("depth"))
-    if "albedo" in given and base is not None and \
-            abs(given["albedo"][1] / given["albedo"][0] - base[1] / base[0]) > 0.01:
+    if (
+        "albedo" in given
+        and base is not None
+        and abs(given["albedo"][1] / given["albedo"][0] - base[1] / base[0]) > 0.01
+    ):
         notes.append("the albedo keeps its own size but its aspect ratio differs: are these maps of one set?")
     if notes:
         sizes = ", ".join(f"{k} {s[1]}x{s[0]}" for k, s in given.items())
@@ -246,9 +257,13 @@ def _match_sizes(albedo, normal, depth, sources):
     return depth
 
 
-def load_texture_set(albedo: str | MapSpec | None = None, normal: str | MapSpec | None = None,
-                     depth: str | MapSpec | None = None, height: str | MapSpec | None = None,
-                     normal_y: str = "gl") -> MaterialMaps:
+def load_texture_set(
+    albedo: str | MapSpec | None = None,
+    normal: str | MapSpec | None = None,
+    depth: str | MapSpec | None = None,
+    height: str | MapSpec | None = None,
+    normal_y: str = "gl",
+) -> MaterialMaps:
     """Load a texture set from files (see the module docstring for the rules).
 
     Parameters
@@ -290,5 +305,4 @@ def load_texture_set(albedo: str | MapSpec | None = None, normal: str | MapSpec 
         depth_px, sources["depth"] = np.zeros((1, 1), np.float32), "constant"
 
     depth_px = _match_sizes(albedo_px, normal_px, depth_px, sources)
-    return MaterialMaps(albedo_px, normal_px, np.ascontiguousarray(depth_px, dtype=np.float32),
-                        normal_y, sources)
+    return MaterialMaps(albedo_px, normal_px, np.ascontiguousarray(depth_px, dtype=np.float32), normal_y, sources)

@@ -21,7 +21,7 @@ if TYPE_CHECKING:
     from viewer.settings import RenderSettings
     from viewer.techniques import Technique
 
-SURFACE_ID, PROBE_ID = 1.0, 2.0   # out_stats.a of surface.frag and probe.frag
+SURFACE_ID, PROBE_ID = 1.0, 2.0  # out_stats.a of surface.frag and probe.frag
 
 
 @dataclass(frozen=True)
@@ -93,11 +93,14 @@ class OffscreenTarget:
         stats = np.frombuffer(self.fbo.read(components=4, attachment=1, dtype="f4"), np.float32).reshape(h, w, 4)[::-1]
         coverage = rgba[:, :, 3] > 127
         probe = coverage & (stats[:, :, 3] > 0.5 * (SURFACE_ID + PROBE_ID))
-        return RenderResult(color=rgba[:, :, :3].astype(np.float32) / 255.0, coverage=coverage,
-                            samples=np.where(coverage, stats[:, :, 0], 0.0).astype(np.float32),
-                            depth=np.where(coverage, stats[:, :, 1], 0.0).astype(np.float32),
-                            probe=probe,
-                            strength=np.where(coverage & ~probe, stats[:, :, 2], 0.0).astype(np.float32))
+        return RenderResult(
+            color=rgba[:, :, :3].astype(np.float32) / 255.0,
+            coverage=coverage,
+            samples=np.where(coverage, stats[:, :, 0], 0.0).astype(np.float32),
+            depth=np.where(coverage, stats[:, :, 1], 0.0).astype(np.float32),
+            probe=probe,
+            strength=np.where(coverage & ~probe, stats[:, :, 2], 0.0).astype(np.float32),
+        )
 
     def release(self) -> None:
         """Free the framebuffer and its attachments."""
@@ -108,9 +111,14 @@ class OffscreenTarget:
             obj.release()
 
 
-def render_offscreen(renderer: Renderer, technique: str | Technique, camera: OrbitCamera,
-                     size: tuple[int, int], settings: RenderSettings | None = None,
-                     target: OffscreenTarget | None = None) -> RenderResult:
+def render_offscreen(
+    renderer: Renderer,
+    technique: str | Technique,
+    camera: OrbitCamera,
+    size: tuple[int, int],
+    settings: RenderSettings | None = None,
+    target: OffscreenTarget | None = None,
+) -> RenderResult:
     """Draw one frame offscreen and read it back.
 
     Parameters
@@ -140,9 +148,15 @@ def render_offscreen(renderer: Renderer, technique: str | Technique, camera: Orb
             target.release()
 
 
-def frame_time_ms(renderer: Renderer, technique: str | Technique, camera: OrbitCamera,
-                  size: tuple[int, int], settings: RenderSettings | None = None, frames: int = 5,
-                  target: OffscreenTarget | None = None) -> float:
+def frame_time_ms(
+    renderer: Renderer,
+    technique: str | Technique,
+    camera: OrbitCamera,
+    size: tuple[int, int],
+    settings: RenderSettings | None = None,
+    frames: int = 5,
+    target: OffscreenTarget | None = None,
+) -> float:
     """Median wall time of one frame, ms: clear + draw + ``glFinish``, after one warm-up frame.
 
     On a software rasteriser (llvmpipe) this is CPU time; on a GPU, GPU time plus submission.

@@ -27,8 +27,9 @@ def texel_uv(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     return np.meshgrid(u, v)
 
 
-def normals_from_depth_gradient(ddepth_du: np.ndarray, ddepth_dv: np.ndarray, height_scale: float,
-                                normal_y: str = "gl") -> np.ndarray:
+def normals_from_depth_gradient(
+    ddepth_du: np.ndarray, ddepth_dv: np.ndarray, height_scale: float, normal_y: str = "gl"
+) -> np.ndarray:
     """Encoded tangent-space normal map of z = -depth * s from the depth gradient (per UV unit).
 
     Returns
@@ -51,8 +52,9 @@ def checker_albedo(u: np.ndarray, v: np.ndarray, cells: int) -> np.ndarray:
     return srgb_to_linear(srgb)
 
 
-def bumps_texture_set(size: int = 128, cells: int = 4, height_scale: float = 0.05,
-                      normal_y: str = "gl") -> MaterialMaps:
+def bumps_texture_set(
+    size: int = 128, cells: int = 4, height_scale: float = 0.05, normal_y: str = "gl"
+) -> MaterialMaps:
     """Round bumps: height = sin^2(pi k u) sin^2(pi k v) (k = ``cells``), depth = 1 - height.
 
     Parameters
@@ -75,8 +77,13 @@ def bumps_texture_set(size: int = 128, cells: int = 4, height_scale: float = 0.0
     dh_du = 2.0 * np.pi * cells * np.sin(a) * np.cos(a) * np.sin(b) ** 2
     dh_dv = 2.0 * np.pi * cells * np.sin(b) * np.cos(b) * np.sin(a) ** 2
     normal = normals_from_depth_gradient(-dh_du, -dh_dv, height_scale, normal_y)
-    return MaterialMaps(checker_albedo(u, v, cells), normal, (1.0 - height).astype(np.float32), normal_y,
-                        {"albedo": "procedural", "normal": "procedural", "depth": "procedural"})
+    return MaterialMaps(
+        checker_albedo(u, v, cells),
+        normal,
+        (1.0 - height).astype(np.float32),
+        normal_y,
+        {"albedo": "procedural", "normal": "procedural", "depth": "procedural"},
+    )
 
 
 def write_texture_set(folder: str | os.PathLike, maps: MaterialMaps, stem: str = "bumps") -> dict[str, str]:
@@ -101,8 +108,9 @@ def write_texture_set(folder: str | os.PathLike, maps: MaterialMaps, stem: str =
     return paths
 
 
-def dome_height(u: np.ndarray, v: np.ndarray, cells: int = 3,
-                radius: float = 0.35) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def dome_height(
+    u: np.ndarray, v: np.ndarray, cells: int = 3, radius: float = 0.35
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Height of :func:`domes_texture_set` at ``u, v`` (any shape), and its gradient per UV unit.
 
     One dome per cell, centred, on a flat floor: height = cos^2(pi rho / 2) for rho < 1, else 0,
@@ -124,8 +132,9 @@ def dome_height(u: np.ndarray, v: np.ndarray, cells: int = 3,
     return height, slope * du / safe, slope * dv / safe
 
 
-def domes_texture_set(size: int = 128, cells: int = 3, radius: float = 0.35, height_scale: float = 0.08,
-                      normal_y: str = "gl") -> MaterialMaps:
+def domes_texture_set(
+    size: int = 128, cells: int = 3, radius: float = 0.35, height_scale: float = 0.08, normal_y: str = "gl"
+) -> MaterialMaps:
     """Isolated round domes on a flat floor (the floor is the deepest level, depth 1): what the soft
     self-shadow test needs, shadows cast on a floor that faces the light.
 
@@ -149,5 +158,10 @@ def domes_texture_set(size: int = 128, cells: int = 3, radius: float = 0.35, hei
     u, v = texel_uv(size, size)
     height, dh_du, dh_dv = dome_height(u, v, cells, radius)
     normal = normals_from_depth_gradient(-dh_du, -dh_dv, height_scale, normal_y)
-    return MaterialMaps(checker_albedo(u, v, cells), normal, (1.0 - height).astype(np.float32), normal_y,
-                        {"albedo": "procedural", "normal": "procedural", "depth": "procedural"})
+    return MaterialMaps(
+        checker_albedo(u, v, cells),
+        normal,
+        (1.0 - height).astype(np.float32),
+        normal_y,
+        {"albedo": "procedural", "normal": "procedural", "depth": "procedural"},
+    )

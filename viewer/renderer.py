@@ -33,13 +33,19 @@ if TYPE_CHECKING:
 
 BACKGROUND = (0.08, 0.08, 0.09)
 TEXTURE_UNITS = {"u_albedo_map": 0, "u_normal_map": 1, "u_depth_map": 2}
-CHART_UNIT = 3         # u_chart_map: distance to the chart border, UV units; bilinear, no mipmaps
-CONE_UNIT = 4          # u_cone_map: RG = depth, sqrt(cone ratio); bilinear, no mipmaps
+CHART_UNIT = 3  # u_chart_map: distance to the chart border, UV units; bilinear, no mipmaps
+CONE_UNIT = 4  # u_cone_map: RG = depth, sqrt(cone ratio); bilinear, no mipmaps
 PROBE_COLOR = (0.75, 0.18, 0.12)  # linear RGB of the probe object: a red that no texture set has
 
 
-def upload_texture(ctx: moderngl.Context, pixels: np.ndarray, repeat: bool, dtype: str = "f4",
-                   anisotropy: float = 1.0, mipmaps: bool = True) -> moderngl.Texture:
+def upload_texture(
+    ctx: moderngl.Context,
+    pixels: np.ndarray,
+    repeat: bool,
+    dtype: str = "f4",
+    anisotropy: float = 1.0,
+    mipmaps: bool = True,
+) -> moderngl.Texture:
     """An (h, w[, c]) float array (row 0 = top) as a texture (rows flipped for GL).
 
     Parameters
@@ -87,8 +93,15 @@ class Renderer:
         Triangle budget of an asset's displaced mesh (default ``viewer.scene.DISPLACED_TRIANGLES``).
     """
 
-    def __init__(self, ctx: moderngl.Context, scene: Scene, displaced_grid: int = 512, high: SurfaceMesh | None = None,
-                 weld_seams: bool = True, displaced_triangles: int | None = None) -> None:
+    def __init__(
+        self,
+        ctx: moderngl.Context,
+        scene: Scene,
+        displaced_grid: int = 512,
+        high: SurfaceMesh | None = None,
+        weld_seams: bool = True,
+        displaced_triangles: int | None = None,
+    ) -> None:
         self.ctx = ctx
         self.scene = scene
         self.displaced_grid = int(displaced_grid)
@@ -211,11 +224,14 @@ class Renderer:
         if key not in self._vaos:
             which = self.mesh_for(t)
             vbo, ibo, _ = self._mesh_buffers(which)
-            layout = ((DISPLACED_FORMAT, *DISPLACED_ATTRIBUTES) if which == "displaced"
-                      else (VERTEX_FORMAT, *VERTEX_ATTRIBUTES))
+            layout = (
+                (DISPLACED_FORMAT, *DISPLACED_ATTRIBUTES)
+                if which == "displaced"
+                else (VERTEX_FORMAT, *VERTEX_ATTRIBUTES)
+            )
             self._vaos[key] = self.ctx.vertex_array(
-                self.program(t, pdo), [(vbo, *layout)],
-                index_buffer=ibo, index_element_size=4, skip_errors=True)
+                self.program(t, pdo), [(vbo, *layout)], index_buffer=ibo, index_element_size=4, skip_errors=True
+            )
         return self._vaos[key]
 
     def _probe_vao(self, kind, height_scale):
@@ -228,13 +244,19 @@ class Renderer:
             program = build_program(self.ctx, "probe.vert", "probe.frag")
             vbo = self.ctx.buffer(np.ascontiguousarray(np.hstack([positions, normals]), dtype=np.float32).tobytes())
             ibo = self.ctx.buffer(np.ascontiguousarray(faces, dtype=np.uint32).tobytes())
-            vao = self.ctx.vertex_array(program, [(vbo, "3f 3f", "in_position", "in_normal")],
-                                        index_buffer=ibo, index_element_size=4, skip_errors=True)
+            vao = self.ctx.vertex_array(
+                program,
+                [(vbo, "3f 3f", "in_position", "in_normal")],
+                index_buffer=ibo,
+                index_element_size=4,
+                skip_errors=True,
+            )
             self._probe = (kind, height_scale, program, vbo, ibo, vao)
         return self._probe[2], self._probe[5]
 
-    def _shadow_uniforms(self, settings: RenderSettings, height_scale: float,
-                         reference_depth: float = 0.0) -> dict[str, Any]:
+    def _shadow_uniforms(
+        self, settings: RenderSettings, height_scale: float, reference_depth: float = 0.0
+    ) -> dict[str, Any]:
         """Render (or reuse) the reference's shadow map; returns its uniforms."""
         frustum = light_frustum(self.scene, settings, height_scale)
         view_proj = frustum[0]
@@ -243,9 +265,14 @@ class Renderer:
             vbo, ibo, _ = self._mesh_buffers("displaced")
             self._shadow = ShadowMap(self.ctx, vbo, ibo)
         if self._shadow.key != key:
-            self._set_uniforms(self._shadow.program, {"u_view_proj": view_proj,
-                                                      "u_displace_scale": self.scene.displace_scale(height_scale),
-                                                      "u_reference_depth": reference_depth})
+            self._set_uniforms(
+                self._shadow.program,
+                {
+                    "u_view_proj": view_proj,
+                    "u_displace_scale": self.scene.displace_scale(height_scale),
+                    "u_reference_depth": reference_depth,
+                },
+            )
             self._shadow.render(key)
         return light_uniforms(self.scene, frustum, height_scale)
 
@@ -255,15 +282,18 @@ class Renderer:
             obj.release()
         if self._shadow is not None:
             self._shadow.release()
-        for obj in (*(b for v, i, _ in self._buffers.values() for b in (v, i)),
-                    *(self._probe[2:] if self._probe else ())):
+        for obj in (
+            *(b for v, i, _ in self._buffers.values() for b in (v, i)),
+            *(self._probe[2:] if self._probe else ()),
+        ):
             obj.release()
         self._vaos, self._programs, self._buffers, self.textures, self._probe = {}, {}, {}, {}, None
         self._shadow = None
 
     # --- drawing ----------------------------------------------------------------------------------
-    def uniforms(self, technique: str | Technique, camera: OrbitCamera, aspect: float,
-                 settings: RenderSettings) -> dict[str, Any]:
+    def uniforms(
+        self, technique: str | Technique, camera: OrbitCamera, aspect: float, settings: RenderSettings
+    ) -> dict[str, Any]:
         """Uniform name -> value for one draw (matrices as (4, 4) arrays)."""
         t = lookup_technique(technique)
         scene = self.scene
@@ -284,8 +314,12 @@ class Renderer:
             "u_normal_mapping": bool(settings.normal_mapping and t.normal_mapping),
             "u_green_sign": scene.maps.green_sign,
             "u_debug_view": settings.debug_index,
-            "u_heat_max": float(max(settings.max_layers, settings.cone_steps) + settings.refine_steps + 2
-                                + (settings.shadow_samples if settings.shadows else 0)),
+            "u_heat_max": float(
+                max(settings.max_layers, settings.cone_steps)
+                + settings.refine_steps
+                + 2
+                + (settings.shadow_samples if settings.shadows else 0)
+            ),
             "u_probe_color": PROBE_COLOR,
         }
 
@@ -299,8 +333,9 @@ class Renderer:
             else:
                 program[name].value = value
 
-    def draw(self, technique: str | Technique, camera: OrbitCamera, aspect: float,
-             settings: RenderSettings | None = None) -> None:
+    def draw(
+        self, technique: str | Technique, camera: OrbitCamera, aspect: float, settings: RenderSettings | None = None
+    ) -> None:
         """Draw into the bound framebuffer (depth test on; the caller clears): the surface, then the
         probe object when ``settings.probe`` names one.
 

@@ -26,8 +26,8 @@ if TYPE_CHECKING:
     from viewer.settings import RenderSettings
 
 DEFAULT_PLANE_HEIGHT_SCALE = 0.05  # UV units: the lecture's 0.1 halved; Godot's bricks use 0.06
-DISPLACED_GRID = 512               # quads per side of the displaced plane
-DISPLACED_TRIANGLES = 1 << 20      # triangle budget of a subdivided asset
+DISPLACED_GRID = 512  # quads per side of the displaced plane
+DISPLACED_TRIANGLES = 1 << 20  # triangle budget of a subdivided asset
 
 
 @dataclass(frozen=True)
@@ -94,8 +94,15 @@ class Scene:
         scale = self.height_scale if height_scale is None else height_scale
         return scale / self.uv_per_object_unit
 
-    def camera(self, polar_deg: float = 0.0, azimuth_deg: float = 0.0, fov_deg: float = 35.0, zoom: float = 1.0,
-               fit: bool = False, aspect: float = 1.0) -> OrbitCamera:
+    def camera(
+        self,
+        polar_deg: float = 0.0,
+        azimuth_deg: float = 0.0,
+        fov_deg: float = 35.0,
+        zoom: float = 1.0,
+        fit: bool = False,
+        aspect: float = 1.0,
+    ) -> OrbitCamera:
         """An orbit camera looking at the surface's centre.
 
         Parameters
@@ -130,8 +137,9 @@ class Scene:
                 camera = OrbitCamera(camera.target, distance, polar_deg, azimuth_deg, fov)
         return camera
 
-    def probe_mesh(self, kind: str = "sphere",
-                   height_scale: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def probe_mesh(
+        self, kind: str = "sphere", height_scale: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The probe object pushed into the surface (``RenderSettings.probe``), for pixel depth offset.
 
         Plane: a sphere of radius 0.3 about the centre, its top half the depth range above the
@@ -165,8 +173,9 @@ class Scene:
         return centre + direction * settings.light_distance * scale
 
 
-def plane_scene(maps: MaterialMaps, height_scale: float | None = None, name: str = "texture set",
-                tiles: int = 1) -> Scene:
+def plane_scene(
+    maps: MaterialMaps, height_scale: float | None = None, name: str = "texture set", tiles: int = 1
+) -> Scene:
     """A texture set on the unit plane.
 
     Parameters
@@ -183,12 +192,22 @@ def plane_scene(maps: MaterialMaps, height_scale: float | None = None, name: str
     tiles = int(tiles)
     if not (1 <= tiles <= 1024):
         raise UserError(f"--tiles {tiles} is out of range: use 1 .. 1024")
-    return Scene(name, with_uv_scale(plane_mesh(), tiles), maps, scale, float(tiles), is_plane=True,
-                 discard_outside=tiles == 1, repeat=True, tiles=tiles)
+    return Scene(
+        name,
+        with_uv_scale(plane_mesh(), tiles),
+        maps,
+        scale,
+        float(tiles),
+        is_plane=True,
+        discard_outside=tiles == 1,
+        repeat=True,
+        tiles=tiles,
+    )
 
 
-def asset_scene(folder: str | os.PathLike, albedo: str | MapSpec | None = None,
-                height_scale: float | None = None) -> Scene:
+def asset_scene(
+    folder: str | os.PathLike, albedo: str | MapSpec | None = None, height_scale: float | None = None
+) -> Scene:
     """A baked asset folder: :func:`viewer.loaders.asset.asset_scene` (named here too, for callers
     that hold only this module)."""
     from viewer.loaders.asset import asset_scene as load_asset
@@ -196,9 +215,16 @@ def asset_scene(folder: str | os.PathLike, albedo: str | MapSpec | None = None,
     return load_asset(folder, albedo=albedo, height_scale=height_scale)
 
 
-def load_scene(source: str | None = None, albedo: str | MapSpec | None = None, normal: str | MapSpec | None = None,
-               depth: str | MapSpec | None = None, height: str | MapSpec | None = None, normal_y: str | None = None,
-               height_scale: float | None = None, tiles: int = 1) -> Scene:
+def load_scene(
+    source: str | None = None,
+    albedo: str | MapSpec | None = None,
+    normal: str | MapSpec | None = None,
+    depth: str | MapSpec | None = None,
+    height: str | MapSpec | None = None,
+    normal_y: str | None = None,
+    height_scale: float | None = None,
+    tiles: int = 1,
+) -> Scene:
     """Resolve what the command line names into a :class:`Scene`.
 
     Parameters
@@ -221,8 +247,11 @@ def load_scene(source: str | None = None, albedo: str | MapSpec | None = None, n
         if not os.path.exists(source):
             raise UserError("no such asset folder or file", source)
         if normal or depth or height:
-            raise UserError("--normal / --depth / --height describe a texture set on the plane; "
-                            "an asset folder brings its own maps (only --albedo applies)", source)
+            raise UserError(
+                "--normal / --depth / --height describe a texture set on the plane; "
+                "an asset folder brings its own maps (only --albedo applies)",
+                source,
+            )
         if os.path.isfile(source) and os.path.splitext(source)[1].lower() in (".glb", ".gltf"):
             from viewer.loaders.glb import glb_scene
 

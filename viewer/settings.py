@@ -28,13 +28,33 @@ DEBUG_VIEWS = ("shaded", "depth", "normals", "uv", "tangent", "bitangent", "samp
 PROBES = ("sphere",)
 
 
-def tunable(default: Any, *, flag: str | None = None, help: str | None = None, kind: str = "value",
-            uniform: str | None = None, to_uniform: Callable | None = None, range: tuple | None = None,
-            unit: str = "", label: str | None = None, choices: tuple | None = None,
-            debug_only: bool = False) -> Any:
+def tunable(
+    default: Any,
+    *,
+    flag: str | None = None,
+    help: str | None = None,
+    kind: str = "value",
+    uniform: str | None = None,
+    to_uniform: Callable | None = None,
+    range: tuple | None = None,
+    unit: str = "",
+    label: str | None = None,
+    choices: tuple | None = None,
+    debug_only: bool = False,
+) -> Any:
     """A :class:`RenderSettings` field with its flag, uniform and validation (see the module docstring)."""
-    meta = {"flag": flag, "help": help, "kind": kind, "uniform": uniform, "to_uniform": to_uniform,
-            "range": range, "unit": unit, "label": label, "choices": choices, "debug_only": debug_only}
+    meta = {
+        "flag": flag,
+        "help": help,
+        "kind": kind,
+        "uniform": uniform,
+        "to_uniform": to_uniform,
+        "range": range,
+        "unit": unit,
+        "label": label,
+        "choices": choices,
+        "debug_only": debug_only,
+    }
     return field(default=default, metadata={k: v for k, v in meta.items() if v not in (None, "", False)})
 
 
@@ -107,82 +127,168 @@ class RenderSettings:
     """
 
     height_scale: float | None = tunable(
-        None, flag="--height-scale", help="depth range in UV units (default: the manifest's, or 0.05 on the plane)")
+        None, flag="--height-scale", help="depth range in UV units (default: the manifest's, or 0.05 on the plane)"
+    )
     reference_depth: float | None = tunable(
-        None, flag="--reference-depth", range=(0.0, 1.0), unit=" (normalised depth)",
+        None,
+        flag="--reference-depth",
+        range=(0.0, 1.0),
+        unit=" (normalised depth)",
         help="depth of the polygon (height 0) in [0, 1] (default: the manifest's parallax.depth_of_zero_height; "
-             "0 for a texture set)")
-    min_layers: int = tunable(8, flag="--min-layers", help="default {default}", uniform="u_min_layers",
-                              to_uniform=float)
-    max_layers: int = tunable(32, flag="--max-layers", help="default {default}", uniform="u_max_layers",
-                              to_uniform=float)
-    refine_steps: int = tunable(5, flag="--refine-steps", help="relief binary-search steps (default {default})",
-                                uniform="u_refine_steps", range=(0, 32))
+        "0 for a texture set)",
+    )
+    min_layers: int = tunable(
+        8, flag="--min-layers", help="default {default}", uniform="u_min_layers", to_uniform=float
+    )
+    max_layers: int = tunable(
+        32, flag="--max-layers", help="default {default}", uniform="u_max_layers", to_uniform=float
+    )
+    refine_steps: int = tunable(
+        5,
+        flag="--refine-steps",
+        help="relief binary-search steps (default {default})",
+        uniform="u_refine_steps",
+        range=(0, 32),
+    )
     discard_outside: bool | None = tunable(
-        None, flag="--discard", kind="either",
-        help="discard fragments whose shifted uv leaves [0, 1] (default on for planes)")
+        None,
+        flag="--discard",
+        kind="either",
+        help="discard fragments whose shifted uv leaves [0, 1] (default on for planes)",
+    )
     normal_mapping: bool = tunable(True, flag="--no-normal-map", kind="off", help="shade with the polygon normal")
-    debug_view: str = tunable("shaded", flag="--debug-view", help="default shaded", choices=DEBUG_VIEWS,
-                              debug_only=True)
+    debug_view: str = tunable(
+        "shaded", flag="--debug-view", help="default shaded", choices=DEBUG_VIEWS, debug_only=True
+    )
     light_polar_deg: float = tunable(
-        50.0, flag="--light-angle", help="light polar angle from the normal, degrees (default {default:g})")
+        50.0, flag="--light-angle", help="light polar angle from the normal, degrees (default {default:g})"
+    )
     light_azimuth_deg: float = tunable(
-        30.0, flag="--light-azimuth",
-        help="light azimuth, degrees; 0 = from the texture's top edge (default {default:g})")
+        30.0,
+        flag="--light-azimuth",
+        help="light azimuth, degrees; 0 = from the texture's top edge (default {default:g})",
+    )
     light_distance: float = 3.0
     ambient: float = tunable(0.12, uniform="u_ambient")
     specular: float = tunable(0.35, uniform="u_specular")
     shininess: float = tunable(48.0, uniform="u_shininess")
     search_anisotropy: float = tunable(
-        1.0, flag="--search-anisotropy", uniform="u_search_anisotropy", range=(1.0, 1024.0),
+        1.0,
+        flag="--search-anisotropy",
+        uniform="u_search_anisotropy",
+        range=(1.0, 1024.0),
         help="depth mip level in the search: 1 = from the pixel footprint's short axis (default), "
-             "large = isotropic (blurs at grazing angles)")
-    anisotropy: float = tunable(1.0, flag="--anisotropy", range=(1.0, 16.0),
-                                help="anisotropic filtering of albedo and normal maps (default 1 = off)")
-    cone_steps: int = tunable(32, flag="--cone-steps", uniform="u_cone_steps",
-                              help="cone: most relaxed cone steps (default {default}; it stops once converged)")
-    cone_refine_steps: int = tunable(8, flag="--cone-refine-steps", uniform="u_cone_refine_steps",
-                                     help="cone: most refinement steps after the crossing (default {default})")
+        "large = isotropic (blurs at grazing angles)",
+    )
+    anisotropy: float = tunable(
+        1.0,
+        flag="--anisotropy",
+        range=(1.0, 16.0),
+        help="anisotropic filtering of albedo and normal maps (default 1 = off)",
+    )
+    cone_steps: int = tunable(
+        32,
+        flag="--cone-steps",
+        uniform="u_cone_steps",
+        help="cone: most relaxed cone steps (default {default}; it stops once converged)",
+    )
+    cone_refine_steps: int = tunable(
+        8,
+        flag="--cone-refine-steps",
+        uniform="u_cone_refine_steps",
+        help="cone: most refinement steps after the crossing (default {default})",
+    )
     cone_tolerance: float = tunable(
-        0.5, flag="--cone-tolerance", uniform="u_cone_tolerance", range=(0.01, 64.0), unit=" texels",
-        help="cone: texels of uv within which a hit counts as found (default {default:g})")
+        0.5,
+        flag="--cone-tolerance",
+        uniform="u_cone_tolerance",
+        range=(0.01, 64.0),
+        unit=" texels",
+        help="cone: texels of uv within which a hit counts as found (default {default:g})",
+    )
     cone_skip: float = tunable(
-        8.0, flag="--cone-skip", uniform="u_cone_skip", range=(0.0, 1024.0), unit=" texels",
-        help="cone: texels a secant step may go beyond the cone (default {default:g}; 0 = off)")
-    shadows: bool = tunable(False, flag="--shadows", kind="on", uniform="u_shadows",
-                            help="soft self-shadows through the height field (parallax techniques)")
+        8.0,
+        flag="--cone-skip",
+        uniform="u_cone_skip",
+        range=(0.0, 1024.0),
+        unit=" texels",
+        help="cone: texels a secant step may go beyond the cone (default {default:g}; 0 = off)",
+    )
+    shadows: bool = tunable(
+        False,
+        flag="--shadows",
+        kind="on",
+        uniform="u_shadows",
+        help="soft self-shadows through the height field (parallax techniques)",
+    )
     shadow_strength: float = tunable(
-        0.85, flag="--shadow-strength", uniform="u_shadow_strength", range=(0.0, 1.0),
-        help="fraction of the direct light a full shadow removes (default {default:g})")
-    shadow_samples: int = tunable(16, flag="--shadow-samples", uniform="u_shadow_samples", range=(1, 256),
-                                  help="height-field reads per shadow ray (default {default})")
+        0.85,
+        flag="--shadow-strength",
+        uniform="u_shadow_strength",
+        range=(0.0, 1.0),
+        help="fraction of the direct light a full shadow removes (default {default:g})",
+    )
+    shadow_samples: int = tunable(
+        16,
+        flag="--shadow-samples",
+        uniform="u_shadow_samples",
+        range=(1, 256),
+        help="height-field reads per shadow ray (default {default})",
+    )
     shadow_softness_deg: float = tunable(
-        4.0, flag="--shadow-softness", uniform="u_shadow_softness", to_uniform=math.radians, range=(0.0, 45.0),
-        unit=" degrees", label="shadow softness",
-        help="light's angular radius in degrees: penumbra width (default {default:g}; 0 = hard)")
-    lod_fade: bool = tunable(False, flag="--lod-fade", kind="on", uniform="u_lod_fade",
-                             help="fade the parallax into normal mapping as the mip level rises")
-    lod_fade_start: float = tunable(3.0, flag="--lod-fade-start", uniform="u_lod_fade_start",
-                                    help="mip level where the fade starts (default {default:g})")
-    lod_fade_end: float = tunable(5.0, flag="--lod-fade-end", uniform="u_lod_fade_end",
-                                  help="mip level where the parallax is gone (default {default:g})")
-    depth_offset: bool = tunable(False, flag="--depth-offset", kind="on",
-                                 help="pixel depth offset: write the parallax hit's depth (gl_FragDepth)")
-    chart_clamp: bool = tunable(True, flag="--no-chart-clamp", kind="off",
-                                help="let the parallax march read across UV chart borders (assets)")
+        4.0,
+        flag="--shadow-softness",
+        uniform="u_shadow_softness",
+        to_uniform=math.radians,
+        range=(0.0, 45.0),
+        unit=" degrees",
+        label="shadow softness",
+        help="light's angular radius in degrees: penumbra width (default {default:g}; 0 = hard)",
+    )
+    lod_fade: bool = tunable(
+        False,
+        flag="--lod-fade",
+        kind="on",
+        uniform="u_lod_fade",
+        help="fade the parallax into normal mapping as the mip level rises",
+    )
+    lod_fade_start: float = tunable(
+        3.0,
+        flag="--lod-fade-start",
+        uniform="u_lod_fade_start",
+        help="mip level where the fade starts (default {default:g})",
+    )
+    lod_fade_end: float = tunable(
+        5.0,
+        flag="--lod-fade-end",
+        uniform="u_lod_fade_end",
+        help="mip level where the parallax is gone (default {default:g})",
+    )
+    depth_offset: bool = tunable(
+        False,
+        flag="--depth-offset",
+        kind="on",
+        help="pixel depth offset: write the parallax hit's depth (gl_FragDepth)",
+    )
+    chart_clamp: bool = tunable(
+        True, flag="--no-chart-clamp", kind="off", help="let the parallax march read across UV chart borders (assets)"
+    )
     probe: str | None = tunable(
-        None, flag="--probe", choices=PROBES,
-        help="draw an object pushed into the surface (shows where geometry meets the relief)")
+        None,
+        flag="--probe",
+        choices=PROBES,
+        help="draw an object pushed into the surface (shows where geometry meets the relief)",
+    )
 
     def __post_init__(self) -> None:
         if self.height_scale is not None and not (0.0 <= self.height_scale < 1.0):
             raise UserError(f"height scale {self.height_scale} is out of range: use 0 <= scale < 1 (UV units)")
         if not (1 <= self.min_layers <= self.max_layers <= 256):
-            raise UserError(f"layers min {self.min_layers} / max {self.max_layers}: "
-                            "need 1 <= min <= max <= 256")
+            raise UserError(f"layers min {self.min_layers} / max {self.max_layers}: need 1 <= min <= max <= 256")
         if not (1 <= self.cone_steps <= 256) or not (0 <= self.cone_refine_steps <= 32):
-            raise UserError(f"cone steps {self.cone_steps} / refine steps {self.cone_refine_steps}: "
-                            "need 1 .. 256 and 0 .. 32")
+            raise UserError(
+                f"cone steps {self.cone_steps} / refine steps {self.cone_refine_steps}: need 1 .. 256 and 0 .. 32"
+            )
         if self.light_distance <= 0:
             raise UserError("light distance must be > 0")
         if not (self.lod_fade_start < self.lod_fade_end):
@@ -219,5 +325,8 @@ class RenderSettings:
 
 def flag_fields(debug: bool = True) -> list[dataclasses.Field]:
     """The :class:`RenderSettings` fields that have a command-line flag, in field order."""
-    return [f for f in dataclasses.fields(RenderSettings)
-            if "flag" in f.metadata and (debug or not f.metadata.get("debug_only"))]
+    return [
+        f
+        for f in dataclasses.fields(RenderSettings)
+        if "flag" in f.metadata and (debug or not f.metadata.get("debug_only"))
+    ]

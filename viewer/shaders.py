@@ -82,7 +82,9 @@ def preprocess(name: str, defines: Defines = (), root: str | os.PathLike | None 
         except FileNotFoundError:
             raise UserError("shader file not found (set PARALLAX_SHADER_DIR?)", path) from None
         number = len(files)
-        files.append(str(resolved.relative_to(root.resolve())) if resolved.is_relative_to(root.resolve()) else str(resolved))
+        files.append(
+            str(resolved.relative_to(root.resolve())) if resolved.is_relative_to(root.resolve()) else str(resolved)
+        )
         if out:  # an included file (the top-level one must start with #version, before any #line)
             out.append(f"#line 1 {number}")
         for lineno, line in enumerate(text.splitlines(), start=1):
@@ -114,10 +116,12 @@ _ERROR_LOCATION = re.compile(r"\b(\d+):(\d+)\((\d+)\)")
 
 def explain_compile_error(message: str, files: list[str]) -> str:
     """Replace Mesa-style ``S:L(C)`` locations in a compiler log by ``file:L(C)``."""
+
     def repl(match):
         number = int(match.group(1))
         name = files[number] if number < len(files) else match.group(1)
         return f"{name}:{match.group(2)}({match.group(3)})"
+
     return _ERROR_LOCATION.sub(repl, message)
 
 
@@ -149,6 +153,8 @@ def build_program(ctx: moderngl.Context, vertex: str, fragment: str, defines: De
         # moderngl's log: "GLSL Compiler failed", a blank line, then the stage ("vertex_shader")
         stage = next((line for line in text.lower().splitlines() if line.endswith("_shader")), "")
         which = vs_files if stage.startswith("vertex") else fs_files
-        raise UserError(f"shader build failed ({vertex} + {fragment}, defines "
-                        f"{sorted(defines) if not hasattr(defines, 'items') else sorted(defines.items())}): "
-                        f"{explain_compile_error(text, which)}") from exc
+        raise UserError(
+            f"shader build failed ({vertex} + {fragment}, defines "
+            f"{sorted(defines) if not hasattr(defines, 'items') else sorted(defines.items())}): "
+            f"{explain_compile_error(text, which)}"
+        ) from exc

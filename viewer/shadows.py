@@ -27,8 +27,9 @@ SHADOW_UNITS = {"u_shadow_map": 5, "u_shadow_depth": 6}  # the reference's shado
 SHADOW_MAP_SIZE = 2048
 
 
-def light_frustum(scene: Scene, settings: RenderSettings,
-                  height_scale: float) -> tuple[np.ndarray, float, float, float]:
+def light_frustum(
+    scene: Scene, settings: RenderSettings, height_scale: float
+) -> tuple[np.ndarray, float, float, float]:
     """The point light's view of the scene for the reference's shadow map.
 
     Parameters
@@ -61,13 +62,17 @@ def light_frustum(scene: Scene, settings: RenderSettings,
     return view_proj, near, far, math.tan(half)
 
 
-def light_uniforms(scene: Scene, frustum: tuple[np.ndarray, float, float, float],
-                   height_scale: float) -> dict[str, Any]:
+def light_uniforms(
+    scene: Scene, frustum: tuple[np.ndarray, float, float, float], height_scale: float
+) -> dict[str, Any]:
     """Uniforms of shaders/shadow_map.glsl for a frustum of :func:`light_frustum`."""
     view_proj, near, far, tan_half = frustum
-    return {"u_light_view_proj": view_proj, "u_light_near_far": (float(near), float(far)),
-            "u_light_tan_half_fov": float(tan_half),
-            "u_shadow_reach": float(scene.mesh.bounds[1] + scene.displace_scale(height_scale))}
+    return {
+        "u_light_view_proj": view_proj,
+        "u_light_near_far": (float(near), float(far)),
+        "u_light_tan_half_fov": float(tan_half),
+        "u_shadow_reach": float(scene.mesh.bounds[1] + scene.displace_scale(height_scale)),
+    }
 
 
 class ShadowMap:
@@ -91,13 +96,28 @@ class ShadowMap:
         self.ctx = ctx
         self.depth = ctx.depth_texture((SHADOW_MAP_SIZE, SHADOW_MAP_SIZE))
         self.fbo = ctx.framebuffer(depth_attachment=self.depth)
-        self.compare = ctx.sampler(texture=self.depth, filter=(moderngl.LINEAR, moderngl.LINEAR),
-                                   compare_func="<=", repeat_x=False, repeat_y=False)
-        self.plain = ctx.sampler(texture=self.depth, filter=(moderngl.NEAREST, moderngl.NEAREST),
-                                 compare_func="", repeat_x=False, repeat_y=False)
+        self.compare = ctx.sampler(
+            texture=self.depth,
+            filter=(moderngl.LINEAR, moderngl.LINEAR),
+            compare_func="<=",
+            repeat_x=False,
+            repeat_y=False,
+        )
+        self.plain = ctx.sampler(
+            texture=self.depth,
+            filter=(moderngl.NEAREST, moderngl.NEAREST),
+            compare_func="",
+            repeat_x=False,
+            repeat_y=False,
+        )
         self.program = build_program(ctx, "surface.vert", "depth_only.frag", ("USE_DISPLACEMENT",))
-        self.vao = ctx.vertex_array(self.program, [(vbo, DISPLACED_FORMAT, *DISPLACED_ATTRIBUTES)],
-                                    index_buffer=ibo, index_element_size=4, skip_errors=True)
+        self.vao = ctx.vertex_array(
+            self.program,
+            [(vbo, DISPLACED_FORMAT, *DISPLACED_ATTRIBUTES)],
+            index_buffer=ibo,
+            index_element_size=4,
+            skip_errors=True,
+        )
         self.key: Hashable | None = None
 
     def render(self, key: Hashable) -> None:

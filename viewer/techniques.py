@@ -1,7 +1,8 @@
 """The rendering techniques: names on the command line, number keys in the window, shader defines.
 
 The defines select the code path in ``shaders/parallax.glsl`` (see its header) and
-``shaders/surface.vert`` (``USE_DISPLACEMENT``). Listed in the window's key order: 1 .. 8, 0 (``cone``), 9 (the reference last).
+``shaders/surface.vert`` (``USE_DISPLACEMENT``). Listed in the window's key order: 1 .. 8, 0 (``cone``),
+9 (the reference last).
 
 A *variant* adds toggles to a technique by name, ``TECHNIQUE[+TOGGLE...]``, e.g. ``pom+shadows`` or
 ``cone+shadows+depth-offset``: ``parallax compare --techniques`` takes them as rows. Toggles
@@ -63,28 +64,68 @@ class Technique:
 TECHNIQUES = (
     Technique("flat", 1, (), normal_mapping=False, description="albedo with the polygon normal"),
     Technique("normal", 2, (), description="normal mapping, no parallax"),
-    Technique("parallax", 3, ("USE_PARALLAX_OFFSET",),
-              description="parallax offset, one sample, divide by view z (Kaneko 2001)"),
-    Technique("parallax-limited", 4, ("USE_PARALLAX_OFFSET", "USE_OFFSET_LIMIT"),
-              description="offset limiting: no divide by view z (Welsh 2004)"),
-    Technique("steep", 5, ("USE_STEEP",), layered=True,
-              description="steep parallax, fixed max layers (McGuire & McGuire 2005)"),
-    Technique("steep-adaptive", 6, ("USE_STEEP", "USE_ADAPTIVE_LAYERS"), layered=True,
-              description="steep parallax, layers mix(max, min, |N.V|)"),
-    Technique("pom", 7, ("USE_POM", "USE_ADAPTIVE_LAYERS"), layered=True,
-              description="parallax occlusion mapping: interpolate at the crossing (Tatarchuk 2006)"),
-    Technique("relief", 8, ("USE_RELIEF", "USE_ADAPTIVE_LAYERS"), layered=True,
-              description="relief mapping: linear then binary search (Policarpo et al. 2005)"),
-    Technique("cone", 0, ("USE_CONE",),
-              description="relaxed cone stepping, then a refinement (Policarpo & Oliveira 2007)"),
-    Technique("displaced", 9, ("USE_DISPLACEMENT",), displaced=True,
-              description="reference: tessellated surface displaced by the depth map"),
+    Technique(
+        "parallax",
+        3,
+        ("USE_PARALLAX_OFFSET",),
+        description="parallax offset, one sample, divide by view z (Kaneko 2001)",
+    ),
+    Technique(
+        "parallax-limited",
+        4,
+        ("USE_PARALLAX_OFFSET", "USE_OFFSET_LIMIT"),
+        description="offset limiting: no divide by view z (Welsh 2004)",
+    ),
+    Technique(
+        "steep",
+        5,
+        ("USE_STEEP",),
+        layered=True,
+        description="steep parallax, fixed max layers (McGuire & McGuire 2005)",
+    ),
+    Technique(
+        "steep-adaptive",
+        6,
+        ("USE_STEEP", "USE_ADAPTIVE_LAYERS"),
+        layered=True,
+        description="steep parallax, layers mix(max, min, |N.V|)",
+    ),
+    Technique(
+        "pom",
+        7,
+        ("USE_POM", "USE_ADAPTIVE_LAYERS"),
+        layered=True,
+        description="parallax occlusion mapping: interpolate at the crossing (Tatarchuk 2006)",
+    ),
+    Technique(
+        "relief",
+        8,
+        ("USE_RELIEF", "USE_ADAPTIVE_LAYERS"),
+        layered=True,
+        description="relief mapping: linear then binary search (Policarpo et al. 2005)",
+    ),
+    Technique(
+        "cone", 0, ("USE_CONE",), description="relaxed cone stepping, then a refinement (Policarpo & Oliveira 2007)"
+    ),
+    Technique(
+        "displaced",
+        9,
+        ("USE_DISPLACEMENT",),
+        displaced=True,
+        description="reference: tessellated surface displaced by the depth map",
+    ),
 )
 
 #: the high-poly mesh the asset was baked from, drawn as it is (no maps): the reference a bake is
 #: for. Not a number key and not in 'all': it needs the mesh (``--high``); the window's H key.
-HIGH = Technique("high", -1, (), normal_mapping=False, high=True,
-                 description="the high-poly mesh itself (--high): smooth normals, flat albedo")
+HIGH = Technique(
+    "high",
+    -1,
+    (),
+    normal_mapping=False,
+    high=True,
+    description="the high-poly mesh itself (--high): smooth normals, flat albedo",
+)
 
 TECHNIQUE_NAMES = tuple(t.name for t in TECHNIQUES)
 REFERENCE = "displaced"

@@ -47,6 +47,7 @@ def run_batch(library, options, progress=None, thumbnails=True, gl_context=None,
     if thumbnails and ctx is None and any(a["status"] != "failed" for a in run["assets"]):
         from parallax.batch.thumbnails import gl_context as default_context
         from pipeline.errors import UserError
+
         try:
             ctx = default_context()
         except UserError as exc:

@@ -69,9 +69,12 @@ def asset_key(entry, hashes, versions=None):
     # paths: their content is in inputs; force decides what may be replaced, not what is written
     options = {k: v for k, v in entry.option_dict().items() if k not in ("low", "cage", "force")}
     options["name"] = entry.name
-    return {"inputs": {role: hashes.get(path) for role, path in sorted(entry.inputs().items())},
-            "options": options, "schema_version": SCHEMA_VERSION,
-            "versions": dict(tool_versions() if versions is None else versions)}
+    return {
+        "inputs": {role: hashes.get(path) for role, path in sorted(entry.inputs().items())},
+        "options": options,
+        "schema_version": SCHEMA_VERSION,
+        "versions": dict(tool_versions() if versions is None else versions),
+    }
 
 
 def key_digest(key):
@@ -166,8 +169,9 @@ def temp_leftovers(out, names):
     except OSError:
         return []
     prefixes = tuple(f".{name}{tag}" for name in names for tag in (STAGE_TAG, ".tmp-", ".old-"))
-    return sorted(os.path.join(out, e) for e in listing
-                  if e.startswith(prefixes) and os.path.isdir(os.path.join(out, e)))
+    return sorted(
+        os.path.join(out, e) for e in listing if e.startswith(prefixes) and os.path.isdir(os.path.join(out, e))
+    )
 
 
 def remove_leftovers(out, names):

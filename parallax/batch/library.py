@@ -146,8 +146,9 @@ def parse_library(doc, path):
     base = os.path.dirname(path)
     unknown = sorted(set(doc) - {"defaults", "asset"})
     if unknown:
-        raise UserError(f"unknown top-level key {unknown[0]!r}: a library has a [defaults] table and "
-                        "[[asset]] entries", path)
+        raise UserError(
+            f"unknown top-level key {unknown[0]!r}: a library has a [defaults] table and [[asset]] entries", path
+        )
     defaults = doc.get("defaults", {})
     if not isinstance(defaults, dict):
         raise UserError("[defaults] must be a table of bake options", path)
@@ -163,8 +164,11 @@ def parse_library(doc, path):
         entry = _entry(raw, index, defaults, path, base)
         folded = entry.name.casefold()
         if folded in seen:
-            raise UserError(f"{entry.label}: duplicate name: {seen[folded].label} is called "
-                            f"{seen[folded].name!r} (names are folder names and must differ, ignoring case)", path)
+            raise UserError(
+                f"{entry.label}: duplicate name: {seen[folded].label} is called "
+                f"{seen[folded].name!r} (names are folder names and must differ, ignoring case)",
+                path,
+            )
         seen[folded] = entry
         assets.append(entry)
     return Library(path, tuple(sorted(defaults.items())), tuple(assets))
@@ -198,7 +202,7 @@ def _entry(raw, index, defaults, path, base):
     label = f"{label} ({name!r})"
     high = raw.get("high")
     if not isinstance(high, str) or not high:
-        raise UserError(f"{label}: needs high = \"MESH\" (the high-poly mesh path)", path)
+        raise UserError(f'{label}: needs high = "MESH" (the high-poly mesh path)', path)
     own = _options({k: v for k, v in raw.items() if k not in ("name", "high")}, label, path, base)
     options = dict(defaults)
     if "low" in own:  # a given low-poly replaces the decimation, as --low does
@@ -224,8 +228,9 @@ def _options(table, label, path, base):
     for key, value in table.items():
         if key not in OPTION_TYPES:
             hint = " (it is set per [[asset]])" if key in ("name", "high") else ""
-            raise UserError(f"{label}: unknown option {key!r}{hint}; options are "
-                            + ", ".join(sorted(OPTION_TYPES)), path)
+            raise UserError(
+                f"{label}: unknown option {key!r}{hint}; options are " + ", ".join(sorted(OPTION_TYPES)), path
+            )
         kind = OPTION_TYPES[key]
         ok = isinstance(value, kind) and (kind is bool or not isinstance(value, bool))
         if kind is float and isinstance(value, int) and not isinstance(value, bool):

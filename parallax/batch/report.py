@@ -26,6 +26,7 @@ TOOL = "parallax batch"
 def _junit_tree():
     """``pipeline.check.report.junit_tree``: the one place it is imported."""
     from pipeline.check.report import junit_tree
+
     return junit_tree
 
 
@@ -73,18 +74,26 @@ def library_document(run, library_path):
 
     assets = []
     for a in run["assets"]:
-        entry = {k: a.get(k) for k in ("name", "status", "message", "inputs", "key_sha256", "baked_at",
-                                        "timings", "stats", "worker")}
+        entry = {
+            k: a.get(k)
+            for k in ("name", "status", "message", "inputs", "key_sha256", "baked_at", "timings", "stats", "worker")
+        }
         entry["folder"] = a["name"] if a["status"] != "failed" else None
         check = a.get("check")
         entry["check"] = None if check is None else {k: check[k] for k in ("exit_code", "counts", "failed", "seconds")}
         entry["thumbnails"] = sorted(a.get("thumbnails", {}))
         assets.append(entry)
-    return {"tool": TOOL, "version": __version__, "library": library_path,
-            **{k: run[k] for k in ("engine", "scheduler", "workers", "threads_per_bake", "memory_limit")},
-            "finished": datetime.now(UTC).isoformat(timespec="seconds"),
-            "seconds": round(run["seconds"], 3), "totals": totals(run["assets"]), "cleaned": run["cleaned"],
-            "assets": assets}
+    return {
+        "tool": TOOL,
+        "version": __version__,
+        "library": library_path,
+        **{k: run[k] for k in ("engine", "scheduler", "workers", "threads_per_bake", "memory_limit")},
+        "finished": datetime.now(UTC).isoformat(timespec="seconds"),
+        "seconds": round(run["seconds"], 3),
+        "totals": totals(run["assets"]),
+        "cleaned": run["cleaned"],
+        "assets": assets,
+    }
 
 
 def junit_reports(assets):
@@ -92,17 +101,40 @@ def junit_reports(assets):
     reports = []
     for a in assets:
         status = "fail" if a["status"] == "failed" else "pass"
-        message = a["message"] if status == "fail" else (
-            "up to date: inputs, options and versions unchanged, folder passes its hashes"
-            if a["status"] == "up-to-date" else f"baked in {a['timings'].get('bake_s', 0):.2f} s")
+        message = (
+            a["message"]
+            if status == "fail"
+            else (
+                "up to date: inputs, options and versions unchanged, folder passes its hashes"
+                if a["status"] == "up-to-date"
+                else f"baked in {a['timings'].get('bake_s', 0):.2f} s"
+            )
+        )
         seconds = float(a["timings"].get("bake_s", a["timings"].get("total_s", 0.0)))
         advice = "fix the input named in the message" if status == "fail" else ""
-        rows = [SimpleNamespace(name="bake", label="bake", status=status, message=message, measured="",
-                                threshold="", advice=advice, details={}, seconds=seconds)]
+        rows = [
+            SimpleNamespace(
+                name="bake",
+                label="bake",
+                status=status,
+                message=message,
+                measured="",
+                threshold="",
+                advice=advice,
+                details={},
+                seconds=seconds,
+            )
+        ]
         for r in (a.get("check") or {}).get("rows", []):
-            rows.append(SimpleNamespace(**{k: r.get(k) or ("" if k != "details" else {}) for k in
-                                           ("name", "label", "status", "message", "measured", "threshold",
-                                            "advice", "details")}, seconds=float(r.get("seconds") or 0.0)))
+            rows.append(
+                SimpleNamespace(
+                    **{
+                        k: r.get(k) or ("" if k != "details" else {})
+                        for k in ("name", "label", "status", "message", "measured", "threshold", "advice", "details")
+                    },
+                    seconds=float(r.get("seconds") or 0.0),
+                )
+            )
         reports.append(SimpleNamespace(path=a["name"], results=rows, seconds=sum(r.seconds for r in rows)))
     return reports
 
@@ -117,8 +149,10 @@ def write_reports(run, out, library_path):
     write_text(paths[LIBRARY_JSON], json.dumps(doc, indent=2, allow_nan=False) + "\n")
     tree = junit_tree(junit_reports(run["assets"]), tool=TOOL)
     ET.indent(tree)
-    write_text(paths[JUNIT_XML], '<?xml version="1.0" encoding="utf-8"?>\n'
-               + ET.tostring(tree.getroot(), encoding="unicode") + "\n")
+    write_text(
+        paths[JUNIT_XML],
+        '<?xml version="1.0" encoding="utf-8"?>\n' + ET.tostring(tree.getroot(), encoding="unicode") + "\n",
+    )
     write_text(paths[REPORT_HTML], report_html(doc, run["assets"]))
     return paths
 
@@ -128,9 +162,16 @@ def write_reports(run, out, library_path):
 # --------------------------------------------------------------------------------------------
 
 # (data-key, header, data-type): the sortable columns after the two thumbnails
-COLUMNS = (("name", "asset", "text"), ("status", "status", "text"), ("coverage", "coverage", "num"),
-           ("miss_rate", "miss rate", "num"), ("height", "height range", "num"), ("check", "check", "text"),
-           ("time", "bake s", "num"), ("message", "message", "text"))
+COLUMNS = (
+    ("name", "asset", "text"),
+    ("status", "status", "text"),
+    ("coverage", "coverage", "num"),
+    ("miss_rate", "miss rate", "num"),
+    ("height", "height range", "num"),
+    ("check", "check", "text"),
+    ("time", "bake s", "num"),
+    ("message", "message", "text"),
+)
 
 STYLE = """
 body { font: 14px/1.4 system-ui, sans-serif; margin: 1.5em; color: #222; }
@@ -208,13 +249,22 @@ def _row(a, thumbs):
     cells = []
     for label, alt in (("normal", "normal mapping"), ("pom", "parallax occlusion mapping")):
         if label in thumbs:
-            cells.append(_cell(f'<img src="data:image/png;base64,{thumbs[label]}" width="128" height="128" '
-                               f'alt="{html.escape(name)}: {alt}">', cls="thumb", raw=True))
+            cells.append(
+                _cell(
+                    f'<img src="data:image/png;base64,{thumbs[label]}" width="128" height="128" '
+                    f'alt="{html.escape(name)}: {alt}">',
+                    cls="thumb",
+                    raw=True,
+                )
+            )
         else:
             cells.append(_cell("&mdash;", cls="thumb", raw=True))
     href = quote(name) + "/"
-    link = (f'<a href="{href}">{html.escape(name)}</a> (<a href="{href}asset.json">asset.json</a>)'
-            if a["status"] != "failed" or a.get("stats") else html.escape(name))
+    link = (
+        f'<a href="{href}">{html.escape(name)}</a> (<a href="{href}asset.json">asset.json</a>)'
+        if a["status"] != "failed" or a.get("stats")
+        else html.escape(name)
+    )
     cells.append(_cell(link, sort=name, raw=True))
     cells.append(_cell(a["status"], cls=f"status {a['status']}"))
     st = a.get("stats") or {}
@@ -234,8 +284,13 @@ def _row(a, thumbs):
         word = "PASS" if ok else "FAIL"
         detail = ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
         failed = "" if ok else ": " + ", ".join(check["failed"][:6]) + ("..." if len(check["failed"]) > 6 else "")
-        cells.append(_cell(f'<span class="{"pass" if ok else "fail"}">{word}</span> '
-                           f"{html.escape(detail + failed)}", sort=f"{word} {detail}", raw=True))
+        cells.append(
+            _cell(
+                f'<span class="{"pass" if ok else "fail"}">{word}</span> {html.escape(detail + failed)}',
+                sort=f"{word} {detail}",
+                raw=True,
+            )
+        )
     bake_s = (a.get("timings") or {}).get("bake_s")
     cells.append(_cell("" if bake_s is None else f"{bake_s:.2f}", sort="" if bake_s is None else bake_s, cls="num"))
     message = a.get("message") or a.get("thumbnail_message") or ""
@@ -258,30 +313,33 @@ def report_html(doc, assets):
     str
     """
     t = doc["totals"]
-    heads = ['<th>normal</th>', '<th>pom</th>'] + [
+    heads = ["<th>normal</th>", "<th>pom</th>"] + [
         f'<th data-key="{key}" data-type="{kind}" aria-sort="none">{html.escape(title)}</th>'
-        for key, title, kind in COLUMNS]
+        for key, title, kind in COLUMNS
+    ]
     rows = "\n".join(_row(a, a.get("thumbnails") or {}) for a in assets)
     verdict = "OK" if t["exit_code"] == 0 else "FAILED"
-    meta = (f"{html.escape(doc['library'])} &middot; engine {html.escape(doc['engine'])}, "
-            f"scheduler {html.escape(str(doc['scheduler']))}, {doc['workers']} workers &middot; "
-            f"{t['assets']} assets: {t['baked']} baked, {t['up-to-date']} up to date, {t['failed']} failed, "
-            f"{t['check_failed']} failed checks &middot; {doc['seconds']:.1f} s &middot; "
-            f"{html.escape(doc['finished'])}")
+    meta = (
+        f"{html.escape(doc['library'])} &middot; engine {html.escape(doc['engine'])}, "
+        f"scheduler {html.escape(str(doc['scheduler']))}, {doc['workers']} workers &middot; "
+        f"{t['assets']} assets: {t['baked']} baked, {t['up-to-date']} up to date, {t['failed']} failed, "
+        f"{t['check_failed']} failed checks &middot; {doc['seconds']:.1f} s &middot; "
+        f"{html.escape(doc['finished'])}"
+    )
     return f"""<!DOCTYPE html>
 <html lang="en">
 <head>
 <meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
 <link rel="icon" href="data:,">
-<title>parallax batch: {html.escape(os.path.basename(doc['library']))} ({verdict})</title>
+<title>parallax batch: {html.escape(os.path.basename(doc["library"]))} ({verdict})</title>
 <style>{STYLE}</style>
 </head>
 <body>
-<h1>parallax batch: <span id="verdict" class="{'pass' if verdict == 'OK' else 'fail'}">{verdict}</span></h1>
+<h1>parallax batch: <span id="verdict" class="{"pass" if verdict == "OK" else "fail"}">{verdict}</span></h1>
 <p class="meta" id="meta">{meta}</p>
 <table id="assets">
-<thead><tr>{''.join(heads)}</tr></thead>
+<thead><tr>{"".join(heads)}</tr></thead>
 <tbody>
 {rows}
 </tbody>

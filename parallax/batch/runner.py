@@ -120,13 +120,22 @@ def run_library(library, options, progress=None):
             else:
                 results[entry.name] = _from_record(entry, record)
                 progress(results[entry.name])
-        engine = {"engine": ENGINE, "scheduler": options.scheduler or "local", "workers": 0,
-                  "threads_per_bake": None, "memory_limit": None}
+        engine = {
+            "engine": ENGINE,
+            "scheduler": options.scheduler or "local",
+            "workers": 0,
+            "threads_per_bake": None,
+            "memory_limit": None,
+        }
         if todo:
             engine.update(_run_dask(todo, out, options, results, progress))
         cleaned += incremental.remove_leftovers(out, names)
-    return dict(engine, assets=[results[n] for n in names], cleaned=list(dict.fromkeys(cleaned)),
-                seconds=time.perf_counter() - start)
+    return dict(
+        engine,
+        assets=[results[n] for n in names],
+        cleaned=list(dict.fromkeys(cleaned)),
+        seconds=time.perf_counter() - start,
+    )
 
 
 def _run_dask(entries, out, options, results, progress):
@@ -158,8 +167,15 @@ def _run_dask(entries, out, options, results, progress):
             client.register_plugin(NativeLibraries())
             futures = {}
             for entry in entries:
-                future = client.submit(bake_asset, entry, out, threads, key=f"bake-{entry.name}-{os.urandom(4).hex()}",
-                                       retries=1, pure=False)
+                future = client.submit(
+                    bake_asset,
+                    entry,
+                    out,
+                    threads,
+                    key=f"bake-{entry.name}-{os.urandom(4).hex()}",
+                    retries=1,
+                    pure=False,
+                )
                 futures[future] = entry
             for future in as_completed(list(futures)):
                 entry = futures[future]
@@ -180,9 +196,15 @@ def _local_cluster(workers, memory):
 
     # failures are reported per asset; the workers' own log lines would only repeat them
     # no dashboard, and its HTTP server on a free port, not 8787 (another cluster may hold it)
-    return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, memory_limit=memory,
-                        dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"},
-                        silence_logs=logging.CRITICAL)
+    return LocalCluster(
+        n_workers=workers,
+        threads_per_worker=1,
+        processes=True,
+        memory_limit=memory,
+        dashboard_address=None,
+        scheduler_kwargs={"dashboard_address": ":0"},
+        silence_logs=logging.CRITICAL,
+    )
 
 
 def _collect(future, entry, memory):
@@ -200,13 +222,12 @@ def _collect(future, entry, memory):
     return failed_result(entry, message, time.perf_counter(), worker=None)
 
 
-
-
 def _from_record(entry, record):
     result = dict(record["result"])
     result.update(status="up-to-date", message="", timings=dict(result.get("timings", {})))
-    result["inputs"] = {role: {"path": path, "sha256": record["key"]["inputs"].get(role)}
-                        for role, path in entry.inputs().items()}
+    result["inputs"] = {
+        role: {"path": path, "sha256": record["key"]["inputs"].get(role)} for role, path in entry.inputs().items()
+    }
     return result
 
 

@@ -32,6 +32,7 @@ def gl_context():
     """
     if not _CONTEXT:
         from viewer.context import standalone_context
+
         _CONTEXT.append(standalone_context())
     return _CONTEXT[0]
 

@@ -31,6 +31,7 @@ def pipeline_api():
     """``(bake, check_asset)``: the one place the batch imports the pipeline's entry points."""
     from pipeline.bake import bake
     from pipeline.check import check_asset
+
     return bake, check_asset
 
 
@@ -81,28 +82,46 @@ def bake_asset(entry, out, threads=None):
     report = check_asset(folder)
     t_check = time.perf_counter() - start - t_bake
     result = {
-        "name": entry.name, "status": "baked", "message": "", "worker": worker,
+        "name": entry.name,
+        "status": "baked",
+        "message": "",
+        "worker": worker,
         "inputs": {role: {"path": path, "sha256": hashes.get(path)} for role, path in entry.inputs().items()},
         "key_sha256": incremental.key_digest(key),
         "baked_at": datetime.now(UTC).isoformat(timespec="seconds"),
-        "timings": {"bake_s": round(t_bake, 3), "check_s": round(t_check, 3),
-                    "total_s": round(time.perf_counter() - start, 3),
-                    "stages_s": manifest["stats"]["timings_s"]},
+        "timings": {
+            "bake_s": round(t_bake, 3),
+            "check_s": round(t_check, 3),
+            "total_s": round(time.perf_counter() - start, 3),
+            "stages_s": manifest["stats"]["timings_s"],
+        },
         "stats": asset_stats(manifest),
         "check": check_summary(report),
     }
-    incremental.write_record(folder, {"key": key, "key_sha256": result["key_sha256"],
-                                      "manifest_sha256": file_sha256(os.path.join(folder, "asset.json")),
-                                      "result": result})
+    incremental.write_record(
+        folder,
+        {
+            "key": key,
+            "key_sha256": result["key_sha256"],
+            "manifest_sha256": file_sha256(os.path.join(folder, "asset.json")),
+            "result": result,
+        },
+    )
     return result
 
 
 def asset_stats(manifest):
     """The numbers the report shows, from a manifest."""
     st = manifest["stats"]
-    return {"resolution": manifest["resolution"][0], "coverage": st["coverage"], "miss_rate": st["miss_rate"],
-            "charts": st["charts"], "height_min": manifest["height"]["min"],
-            "height_max": manifest["height"]["max"], "bake_s": st["total_s"]}
+    return {
+        "resolution": manifest["resolution"][0],
+        "coverage": st["coverage"],
+        "miss_rate": st["miss_rate"],
+        "charts": st["charts"],
+        "height_min": manifest["height"]["min"],
+        "height_max": manifest["height"]["max"],
+        "bake_s": st["total_s"],
+    }
 
 
 def check_summary(report):
@@ -111,21 +130,35 @@ def check_summary(report):
     counts = {}
     for row in rows:
         counts[row["status"]] = counts.get(row["status"], 0) + 1
-    return {"exit_code": report.exit_code, "counts": counts, "seconds": round(report.seconds, 3),
-            "failed": [r["label"] for r in rows if r["status"] in ("fail", "error")], "rows": rows}
+    return {
+        "exit_code": report.exit_code,
+        "counts": counts,
+        "seconds": round(report.seconds, 3),
+        "failed": [r["label"] for r in rows if r["status"] in ("fail", "error")],
+        "rows": rows,
+    }
 
 
 def failed_result(entry, message, start, worker):
     """The result of an asset that failed: ``message`` and no statistics."""
-    return {"name": entry.name, "status": "failed", "message": message, "worker": worker,
-            "inputs": {role: {"path": path, "sha256": None} for role, path in entry.inputs().items()},
-            "key_sha256": None, "baked_at": None,
-            "timings": {"total_s": round(time.perf_counter() - start, 3)}, "stats": None, "check": None}
+    return {
+        "name": entry.name,
+        "status": "failed",
+        "message": message,
+        "worker": worker,
+        "inputs": {role: {"path": path, "sha256": None} for role, path in entry.inputs().items()},
+        "key_sha256": None,
+        "baked_at": None,
+        "timings": {"total_s": round(time.perf_counter() - start, 3)},
+        "stats": None,
+        "check": None,
+    }
 
 
 def _worker_address():
     try:
         from distributed import get_worker
+
         return get_worker().address
     except (ImportError, ValueError):
         return None
@@ -135,6 +168,7 @@ def _worker_threads():
     """The worker's share of the machine: its cores // the tasks it runs at once."""
     try:
         from distributed import get_worker
+
         slots = max(1, int(get_worker().state.nthreads))
     except (ImportError, ValueError, AttributeError):
         slots = 1

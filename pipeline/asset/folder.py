@@ -52,15 +52,15 @@ class ManifestError(UserError):
         ``"<schema> v<version>"`` as the manifest states them, once it parsed as an object.
     """
 
-    def __init__(self, message: str, path: Union[str, os.PathLike], kind: str,
-                 found: Optional[str] = None) -> None:
+    def __init__(self, message: str, path: Union[str, os.PathLike], kind: str, found: Optional[str] = None) -> None:
         super().__init__(message, path)
         self.kind = kind
         self.found = found
 
 
-def confined_path(root: Union[str, os.PathLike], rel: object, what: str,
-                  path: Optional[Union[str, os.PathLike]] = None) -> Path:
+def confined_path(
+    root: Union[str, os.PathLike], rel: object, what: str, path: Optional[Union[str, os.PathLike]] = None
+) -> Path:
     """``root / rel`` when it stays inside ``root`` after resolving symlinks, else refuse.
 
     Parameters
@@ -89,13 +89,18 @@ def confined_path(root: Union[str, os.PathLike], rel: object, what: str,
     if not isinstance(rel, str) or not rel or "\0" in rel:
         raise UserError(f"{what} is {rel!r}, not a file name", where)
     if Path(rel).is_absolute() or os.path.isabs(rel):
-        raise UserError(f"{what} {rel!r} leaves the asset folder: it is absolute (paths must be relative "
-                        "names inside the folder)", where)
+        raise UserError(
+            f"{what} {rel!r} leaves the asset folder: it is absolute (paths must be relative names inside the folder)",
+            where,
+        )
     base = Path(root).resolve()
     resolved = (base / rel).resolve()
     if not resolved.is_relative_to(base):
-        raise UserError(f"{what} {rel!r} leaves the asset folder (it resolves outside {base}; paths must be "
-                        "relative names inside the folder)", where)
+        raise UserError(
+            f"{what} {rel!r} leaves the asset folder (it resolves outside {base}; paths must be "
+            "relative names inside the folder)",
+            where,
+        )
     return resolved
 
 
@@ -134,8 +139,12 @@ def read_manifest(path: Union[str, os.PathLike]) -> dict:
     if schema != SCHEMA:
         raise ManifestError(f"schema is {schema!r}, not {SCHEMA!r}: not a {SCHEMA} manifest", path, "schema", found)
     if version not in KNOWN_VERSIONS or isinstance(version, bool):
-        raise ManifestError(f"schema version {version!r} is not known to this parallax (knows "
-                            f"{', '.join(map(str, KNOWN_VERSIONS))})", path, "version", found)
+        raise ManifestError(
+            f"schema version {version!r} is not known to this parallax (knows {', '.join(map(str, KNOWN_VERSIONS))})",
+            path,
+            "version",
+            found,
+        )
     return manifest
 
 
@@ -232,8 +241,12 @@ class AssetFolder:
         if complete:
             problems = manifest_problems(self.manifest)
             if problems:
-                raise ManifestError(f"missing or invalid key(s): {', '.join(problems)}", self.manifest_path, "keys",
-                                    f"{self.manifest.get('schema')} v{self.manifest.get('version')}")
+                raise ManifestError(
+                    f"missing or invalid key(s): {', '.join(problems)}",
+                    self.manifest_path,
+                    "keys",
+                    f"{self.manifest.get('schema')} v{self.manifest.get('version')}",
+                )
 
     @property
     def name(self) -> str:
@@ -319,8 +332,9 @@ class AssetFolder:
             w, h = self.resolution
             channels = MAP_FORMATS[key][0]
             if pixels.shape != (h, w, channels):
-                raise UserError(f"{pixels.shape[1]}x{pixels.shape[0]}x{pixels.shape[2]}, expected "
-                                f"{w}x{h}x{channels}", path)
+                raise UserError(
+                    f"{pixels.shape[1]}x{pixels.shape[0]}x{pixels.shape[2]}, expected {w}x{h}x{channels}", path
+                )
             self._maps[key] = pixels
         return self._maps[key]
 

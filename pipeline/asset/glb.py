@@ -22,15 +22,19 @@ import numpy as np
 
 from pipeline.errors import UserError
 
-GLB_MAGIC = 0x46546C67          # b"glTF" read as a little-endian uint32
+GLB_MAGIC = 0x46546C67  # b"glTF" read as a little-endian uint32
 GLB_VERSION = 2
-CHUNK_JSON = 0x4E4F534A         # b"JSON"
-CHUNK_BIN = 0x004E4942          # b"BIN\0"
+CHUNK_JSON = 0x4E4F534A  # b"JSON"
+CHUNK_BIN = 0x004E4942  # b"BIN\0"
 HEADER_BYTES = 12
 
 COMPONENT_DTYPES: dict[int, np.dtype] = {
-    5120: np.dtype("<i1"), 5121: np.dtype("<u1"), 5122: np.dtype("<i2"),
-    5123: np.dtype("<u2"), 5125: np.dtype("<u4"), 5126: np.dtype("<f4"),
+    5120: np.dtype("<i1"),
+    5121: np.dtype("<u1"),
+    5122: np.dtype("<i2"),
+    5123: np.dtype("<u2"),
+    5125: np.dtype("<u4"),
+    5126: np.dtype("<f4"),
 }
 TYPE_SIZES = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 
@@ -88,7 +92,7 @@ class GlbContainer:
             start, length = view.get("byteOffset", 0), view.get("byteLength", 0)
             if not isinstance(start, int) or not isinstance(length, int) or start + length > len(self.binary):
                 fail("runs past the BIN chunk")
-            return view, self.binary[start:start + length]
+            return view, self.binary[start : start + length]
 
         try:
             return read_accessor(self.gltf or {}, index, view_bytes, fail)
@@ -153,10 +157,13 @@ def parse_container(data: bytes, path: Optional[Path] = None, strict: bool = Tru
         if chunk_length % 4:
             problem(f"chunk at byte {offset} has length {chunk_length}, not a multiple of 4", False)
         if start + chunk_length > end:
-            problem(f"truncated GLB chunk at byte {offset}: needs {chunk_length} bytes, {end - start} left "
-                    "(it runs past the end of the file)", True)
+            problem(
+                f"truncated GLB chunk at byte {offset}: needs {chunk_length} bytes, {end - start} left "
+                "(it runs past the end of the file)",
+                True,
+            )
             break
-        chunks.append((chunk_type, view[start:start + chunk_length]))
+        chunks.append((chunk_type, view[start : start + chunk_length]))
         offset = start + chunk_length + (-chunk_length % 4)
     if not chunks or chunks[0][0] != CHUNK_JSON:
         problem("the first GLB chunk is not the JSON chunk", True)
@@ -180,16 +187,23 @@ def parse_container(data: bytes, path: Optional[Path] = None, strict: bool = Tru
 
 def _item(doc, kind, index, referrer, fail):
     items = doc.get(kind, [])
-    if not isinstance(items, list) or not isinstance(index, int) or isinstance(index, bool) \
-            or not 0 <= index < len(items) or not isinstance(items[index], dict):
-        fail(f"{referrer} refers to missing {kind}[{index}] (the file has "
-             f"{len(items) if isinstance(items, list) else 0})")
+    if (
+        not isinstance(items, list)
+        or not isinstance(index, int)
+        or isinstance(index, bool)
+        or not 0 <= index < len(items)
+        or not isinstance(items[index], dict)
+    ):
+        fail(
+            f"{referrer} refers to missing {kind}[{index}] (the file has "
+            f"{len(items) if isinstance(items, list) else 0})"
+        )
     return items[index]
 
 
-def read_accessor(doc: dict, index: int, view_bytes: Callable, fail: Callable[[str], NoReturn],
-                  referrer: str = "accessor"
-                  ) -> np.ndarray:
+def read_accessor(
+    doc: dict, index: int, view_bytes: Callable, fail: Callable[[str], NoReturn], referrer: str = "accessor"
+) -> np.ndarray:
     """The data of one accessor, sparse substitution applied.
 
     Parameters
@@ -223,21 +237,26 @@ def read_accessor(doc: dict, index: int, view_bytes: Callable, fail: Callable[[s
         view, data = view_bytes(acc["bufferView"], where)
         stride = view.get("byteStride") or dtype.itemsize * width
         if stride < dtype.itemsize * width:
-            fail(f"bufferViews[{acc['bufferView']}].byteStride {stride} is shorter than an element "
-                 f"of {where} ({dtype.itemsize * width} bytes)")
+            fail(
+                f"bufferViews[{acc['bufferView']}].byteStride {stride} is shorter than an element "
+                f"of {where} ({dtype.itemsize * width} bytes)"
+            )
         offset = acc.get("byteOffset", 0)
         needed = offset + (count - 1) * stride + dtype.itemsize * width if count else 0
         if needed > len(data):
             fail(f"{where} needs {needed} bytes of bufferViews[{acc['bufferView']}], which has {len(data)}")
         if count:
-            values = np.ndarray((count, width), dtype, buffer=data, offset=offset,
-                                strides=(stride, dtype.itemsize)).copy()
+            values = np.ndarray(
+                (count, width), dtype, buffer=data, offset=offset, strides=(stride, dtype.itemsize)
+            ).copy()
         else:
             values = np.zeros((0, width), dtype)
     else:  # all zeros (or sparse): no buffer bounds the count, so a sane cap does
         if count > 1 << 26:
-            fail(f"{where} declares {count} elements but has no bufferView to hold them (at most "
-                 f"{1 << 26}): the file is damaged")
+            fail(
+                f"{where} declares {count} elements but has no bufferView to hold them (at most "
+                f"{1 << 26}): the file is damaged"
+            )
         values = np.zeros((count, width), dtype)
     sparse = acc.get("sparse")
     if sparse:

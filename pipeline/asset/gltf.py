@@ -134,8 +134,11 @@ class _Document:
         if not version.startswith("2."):
             raise UserError(f"glTF asset.version {version!r} is not 2.x", path)
         # geometry is all we read: shading-only extensions are harmless, anything else is not
-        unsupported = {e for e in doc.get("extensionsRequired", [])
-                       if e != "KHR_mesh_quantization" and not e.startswith("KHR_materials_")}
+        unsupported = {
+            e
+            for e in doc.get("extensionsRequired", [])
+            if e != "KHR_mesh_quantization" and not e.startswith("KHR_materials_")
+        }
         if unsupported:
             raise UserError(f"required glTF extensions not supported: {', '.join(sorted(unsupported))}", path)
 
@@ -166,8 +169,10 @@ class _Document:
         elif uri.startswith("data:"):
             header, comma, payload = uri.partition(",")
             if not comma:
-                self.fail(f"buffers[{index}] data URI has no ',' before its data: write it as "
-                          "data:application/octet-stream;base64,<data>")
+                self.fail(
+                    f"buffers[{index}] data URI has no ',' before its data: write it as "
+                    "data:application/octet-stream;base64,<data>"
+                )
             if not header.endswith(";base64"):
                 self.fail(f"buffers[{index}] data URI is not base64")
             try:
@@ -193,9 +198,11 @@ class _Document:
         data = self.buffer(view.get("buffer"))
         start, length = view.get("byteOffset", 0), view.get("byteLength", 0)
         if start + length > len(data):
-            self.fail(f"bufferViews[{index}] (bytes {start} .. {start + length}) runs past the end of "
-                      f"buffers[{view.get('buffer')}] ({len(data)} bytes)")
-        return view, data[start:start + length]
+            self.fail(
+                f"bufferViews[{index}] (bytes {start} .. {start + length}) runs past the end of "
+                f"buffers[{view.get('buffer')}] ({len(data)} bytes)"
+            )
+        return view, data[start : start + length]
 
     def accessor(self, index, referrer):
         """Accessor data (count, components), :func:`pipeline.asset.glb.read_accessor`.
@@ -277,17 +284,19 @@ class _Document:
             m = np.asarray(node["matrix"], np.float64)
             if m.shape != (16,):
                 self.fail(f"nodes[{index}].matrix must have 16 numbers")
-            return m.reshape(4, 4).T            # glTF matrices are column-major
+            return m.reshape(4, 4).T  # glTF matrices are column-major
         t = np.asarray(node.get("translation", [0, 0, 0]), np.float64)
         x, y, z, w = np.asarray(node.get("rotation", [0, 0, 0, 1]), np.float64)
         s = np.asarray(node.get("scale", [1, 1, 1]), np.float64)
         if t.shape != (3,) or s.shape != (3,):
             self.fail(f"nodes[{index}] has a malformed translation / scale")
-        rotation = np.array([
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ])
+        rotation = np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+            ]
+        )
         m = np.eye(4)
         m[:3, :3] = rotation * s[None, :]
         m[:3, 3] = t
@@ -337,10 +346,11 @@ class _Document:
         if not np.array_equal(world, np.eye(4)):
             positions = positions @ m3.T + world[:3, 3]
             if normals is not None:
-                normals = _normalized(normals @ np.linalg.inv(m3))      # (M^-T n) as rows
+                normals = _normalized(normals @ np.linalg.inv(m3))  # (M^-T n) as rows
             if tangents is not None:
-                tangents = np.column_stack([_normalized(tangents[:, :3] @ m3.T),
-                                            -tangents[:, 3] if mirrored else tangents[:, 3]])
+                tangents = np.column_stack(
+                    [_normalized(tangents[:, :3] @ m3.T), -tangents[:, 3] if mirrored else tangents[:, 3]]
+                )
             if mirrored:
                 faces = faces[:, [0, 2, 1]]
         if uvs is not None:
@@ -351,10 +361,19 @@ class _Document:
         if "material" in prim:
             material = self.item("materials", prim["material"], where)
             textures = self.material_textures(material, f"{where}.material")
-        as32 = (lambda a: None if a is None else a.astype(np.float32))
-        return Primitive(positions=as32(positions), normals=as32(normals), uvs=as32(uvs),
-                         tangents=as32(tangents), faces=faces, material=material, textures=textures,
-                         name=name, matrix=world, gltf=self.doc)
+        as32 = lambda a: None if a is None else a.astype(np.float32)
+        return Primitive(
+            positions=as32(positions),
+            normals=as32(normals),
+            uvs=as32(uvs),
+            tangents=as32(tangents),
+            faces=faces,
+            material=material,
+            textures=textures,
+            name=name,
+            matrix=world,
+            gltf=self.doc,
+        )
 
 
 def _triangles(indices, mode):

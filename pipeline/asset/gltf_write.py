@@ -30,16 +30,25 @@ ARRAY_BUFFER = 34962
 ELEMENT_ARRAY_BUFFER = 34963
 FLOAT, UNSIGNED_INT = 5126, 5125
 LINEAR, LINEAR_MIPMAP_LINEAR, REPEAT = 9729, 9987, 10497
-TRIANGLES = 4                   # primitive mode
-UNIT_TOLERANCE = 1e-5           # |length - 1| left as is on write (gltf-validator allows ~5e-4)
+TRIANGLES = 4  # primitive mode
+UNIT_TOLERANCE = 1e-5  # |length - 1| left as is on write (gltf-validator allows ~5e-4)
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 JPEG_SIGNATURE = b"\xff\xd8\xff"
 
 
-def write_glb(path: str | os.PathLike, positions: np.ndarray, normals: np.ndarray | None, uvs: np.ndarray | None,
-              tangents: np.ndarray | None, faces: np.ndarray, *, images: dict[str, bytes] | None = None,
-              material: dict[str, Any] | None = None, extras: dict[str, Any] | None = None,
-              name: str = "mesh") -> str:
+def write_glb(
+    path: str | os.PathLike,
+    positions: np.ndarray,
+    normals: np.ndarray | None,
+    uvs: np.ndarray | None,
+    tangents: np.ndarray | None,
+    faces: np.ndarray,
+    *,
+    images: dict[str, bytes] | None = None,
+    material: dict[str, Any] | None = None,
+    extras: dict[str, Any] | None = None,
+    name: str = "mesh",
+) -> str:
     """Write one mesh as a binary glTF 2.0 file (GLB), atomically and byte-deterministically.
 
     Parameters
@@ -95,8 +104,13 @@ def write_glb(path: str | os.PathLike, positions: np.ndarray, normals: np.ndarra
 
     def add_accessor(array, accessor_type, component_type, target, with_bounds=False):
         view = add_view(np.ascontiguousarray(array).tobytes(), target)
-        accessor = {"bufferView": view, "byteOffset": 0, "componentType": component_type,
-                    "count": int(len(array)), "type": accessor_type}
+        accessor = {
+            "bufferView": view,
+            "byteOffset": 0,
+            "componentType": component_type,
+            "count": int(len(array)),
+            "type": accessor_type,
+        }
         if with_bounds:
             accessor["min"] = [float(x) for x in array.min(axis=0)]
             accessor["max"] = [float(x) for x in array.max(axis=0)]
@@ -123,8 +137,10 @@ def write_glb(path: str | os.PathLike, positions: np.ndarray, normals: np.ndarra
     if extras is not None:
         doc["asset"]["extras"] = extras
     if image_names:
-        doc["images"] = [{"bufferView": add_view(bytes(images[n])), "mimeType": _image_mime(images[n], n), "name": n}
-                         for n in image_names]
+        doc["images"] = [
+            {"bufferView": add_view(bytes(images[n])), "mimeType": _image_mime(images[n], n), "name": n}
+            for n in image_names
+        ]
         doc["samplers"] = [{"magFilter": LINEAR, "minFilter": LINEAR_MIPMAP_LINEAR, "wrapS": REPEAT, "wrapT": REPEAT}]
         doc["textures"] = [{"name": n, "sampler": 0, "source": i} for i, n in enumerate(image_names)]
     if material is not None:
@@ -138,18 +154,23 @@ def write_glb(path: str | os.PathLike, positions: np.ndarray, normals: np.ndarra
     doc["accessors"] = accessors
 
     try:
-        text = json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False, ensure_ascii=False,
-                          default=_json_default)
+        text = json.dumps(
+            doc, sort_keys=True, separators=(",", ":"), allow_nan=False, ensure_ascii=False, default=_json_default
+        )
     except (TypeError, ValueError) as error:
         raise ValueError(f"material / extras must be JSON-serialisable without NaN: {error}") from error
     json_bytes = text.encode("utf-8")
     json_bytes += b" " * (-len(json_bytes) % 4)
     total = 12 + 8 + len(json_bytes) + 8 + len(blob)
-    data = b"".join([
-        struct.pack("<III", GLB_MAGIC, GLB_VERSION, total),
-        struct.pack("<II", len(json_bytes), CHUNK_JSON), json_bytes,
-        struct.pack("<II", len(blob), CHUNK_BIN), bytes(blob),
-    ])
+    data = b"".join(
+        [
+            struct.pack("<III", GLB_MAGIC, GLB_VERSION, total),
+            struct.pack("<II", len(json_bytes), CHUNK_JSON),
+            json_bytes,
+            struct.pack("<II", len(blob), CHUNK_BIN),
+            bytes(blob),
+        ]
+    )
     atomic_write(path, data)
     return str(path)
 
@@ -235,8 +256,10 @@ def _resolve_texture_names(value, texture_index, key=""):
                 v = {"index": v}
             if k.endswith("Texture") and isinstance(v, dict) and isinstance(v.get("index"), str):
                 if v["index"] not in texture_index:
-                    raise ValueError(f"material {k} names image {v['index']!r}, which is not in images "
-                                     f"({', '.join(sorted(texture_index)) or 'none'})")
+                    raise ValueError(
+                        f"material {k} names image {v['index']!r}, which is not in images "
+                        f"({', '.join(sorted(texture_index)) or 'none'})"
+                    )
                 v = dict(v, index=texture_index[v["index"]])
             out[k] = _resolve_texture_names(v, texture_index, k)
         return out

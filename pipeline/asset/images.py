@@ -46,8 +46,9 @@ def max_texels() -> int:
     try:
         value = int(float(text))
     except ValueError:
-        raise UserError(f"PARALLAX_MAX_TEXELS={text!r} is not a number (channel values per image, e.g. "
-                        f"{DEFAULT_MAX_TEXELS})") from None
+        raise UserError(
+            f"PARALLAX_MAX_TEXELS={text!r} is not a number (channel values per image, e.g. {DEFAULT_MAX_TEXELS})"
+        ) from None
     if value < 1:
         raise UserError(f"PARALLAX_MAX_TEXELS={text!r} must be at least 1")
     return value
@@ -73,8 +74,11 @@ def _check_size(spec, path):
         raise UserError(f"image header gives an empty size ({w} x {h}, {c} channels): the file is damaged", path)
     limit = max_texels()
     if w * h * c > limit:
-        raise UserError(f"image is {w} x {h} x {c} channels = {w * h * c} values, more than the limit {limit} "
-                        "(set PARALLAX_MAX_TEXELS to raise it, or give a smaller map)", path)
+        raise UserError(
+            f"image is {w} x {h} x {c} channels = {w * h * c} values, more than the limit {limit} "
+            "(set PARALLAX_MAX_TEXELS to raise it, or give a smaller map)",
+            path,
+        )
 
 
 def _oiio():
@@ -104,10 +108,19 @@ def image_info(path: str | os.PathLike) -> ImageInfo:
         _check_size(spec, path)
         fmt = inp.format_name()
         bits = spec.get_int_attribute("oiio:BitsPerSample", 0) or spec.format.size() * 8
-        palette = spec.get_string_attribute("png:ColorType", "") == "palette" or \
-            spec.get_int_attribute("png:ColorType", -1) == 3
-        return ImageInfo(spec.width, spec.height, spec.nchannels, int(bits), fmt,
-                         spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE), bool(palette))
+        palette = (
+            spec.get_string_attribute("png:ColorType", "") == "palette"
+            or spec.get_int_attribute("png:ColorType", -1) == 3
+        )
+        return ImageInfo(
+            spec.width,
+            spec.height,
+            spec.nchannels,
+            int(bits),
+            fmt,
+            spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE),
+            bool(palette),
+        )
     finally:
         inp.close()
 
@@ -143,8 +156,9 @@ def read_image(path: str | os.PathLike, channel: str | int | None = None) -> np.
         pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
         err = _last_error(inp)
     except MemoryError:
-        raise UserError(f"image ({spec.width} x {spec.height} x {spec.nchannels}) does not fit in memory: "
-                        "give a smaller map", path) from None
+        raise UserError(
+            f"image ({spec.width} x {spec.height} x {spec.nchannels}) does not fit in memory: give a smaller map", path
+        ) from None
     finally:
         inp.close()
     if pixels is None or (err and "truncat" in err.lower()) or (isinstance(pixels, np.ndarray) and pixels.size == 0):
@@ -156,7 +170,7 @@ def read_image(path: str | os.PathLike, channel: str | int | None = None) -> np.
         idx = {"r": 0, "g": 1, "b": 2, "a": 3}.get(channel, channel) if isinstance(channel, str) else channel
         if not isinstance(idx, int) or idx >= pixels.shape[2]:
             raise UserError(f"has {pixels.shape[2]} channel(s); channel {channel!r} does not exist", path)
-        pixels = pixels[:, :, idx:idx + 1]
+        pixels = pixels[:, :, idx : idx + 1]
     return pixels
 
 
@@ -194,10 +208,14 @@ class ImageBands:
                 r1 = min(h, r0 + self._step)
                 pixels = self._inp.read_scanlines(0, 0, r0, r1, 0, 0, c, oiio.FLOAT)
                 err = _last_error(self._inp)
-                if pixels is None or (err and "truncat" in err.lower()) or \
-                        (isinstance(pixels, np.ndarray) and pixels.size == 0):
-                    raise UserError(f"cannot decode image ({err or 'no pixels'}): the file may be truncated",
-                                    self._path)
+                if (
+                    pixels is None
+                    or (err and "truncat" in err.lower())
+                    or (isinstance(pixels, np.ndarray) and pixels.size == 0)
+                ):
+                    raise UserError(
+                        f"cannot decode image ({err or 'no pixels'}): the file may be truncated", self._path
+                    )
                 if err:
                     raise UserError(f"cannot decode image ({err})", self._path)
                 yield r0, np.asarray(pixels, dtype=np.float32).reshape(r1 - r0, w, c)
@@ -284,16 +302,21 @@ def write_png(path: str | os.PathLike, pixels: np.ndarray, bits: int = 16) -> st
     q = quantize(pixels, bits)
     # zlib level 1 with the SUB row filter: as small as the default (level 6, adaptive filters) on
     # baked maps, and about 2.5x faster to write
-    return _write(path, q, oiio.UINT16 if bits == 16 else oiio.UINT8,
-                  attrs=(("png:compressionLevel", 1), ("png:filter", 16)))
+    return _write(
+        path, q, oiio.UINT16 if bits == 16 else oiio.UINT8, attrs=(("png:compressionLevel", 1), ("png:filter", 16))
+    )
 
 
 def write_exr(path: str | os.PathLike, pixels: np.ndarray) -> str:
     """Write float32 pixels ``(H, W[, C])`` as a lossless (zip) float EXR, atomically."""
     oiio = _oiio()
     # a fixed DateTime: OpenEXR output stamps the current time otherwise (bakes must be byte-identical)
-    return _write(path, np.asarray(pixels, dtype=np.float32), oiio.FLOAT,
-                  attrs=(("compression", "zip"), ("DateTime", "2000:01:01 00:00:00")))
+    return _write(
+        path,
+        np.asarray(pixels, dtype=np.float32),
+        oiio.FLOAT,
+        attrs=(("compression", "zip"), ("DateTime", "2000:01:01 00:00:00")),
+    )
 
 
 _PNG_COLOR_TYPE = {1: 0, 2: 4, 3: 2, 4: 6}  # channels -> grey, grey + alpha, RGB, RGBA
@@ -317,8 +340,15 @@ def png_deflate() -> str:
     return "isal"
 
 
-def write_png_rows(path: str | os.PathLike, height: int, width: int, channels: int, bits: int,
-                   rows: Callable[[int, int], np.ndarray], chunk_rows: int = 256) -> tuple[str, int]:
+def write_png_rows(
+    path: str | os.PathLike,
+    height: int,
+    width: int,
+    channels: int,
+    bits: int,
+    rows: Callable[[int, int], np.ndarray],
+    chunk_rows: int = 256,
+) -> tuple[str, int]:
     """Write an 8- or 16-bit PNG from already-quantized rows, streaming, atomically.
 
     The encoder is ours (numpy + deflate), not OpenImageIO's: the UP row filter (each byte minus
@@ -355,6 +385,7 @@ def write_png_rows(path: str | os.PathLike, height: int, width: int, channels: i
     size = 0
 
     with atomic_open(path) as f:
+
         def chunk(kind, data):
             nonlocal size
             head = struct.pack(">I", len(data)) + kind

@@ -24,8 +24,7 @@ def tool_versions() -> dict[str, str | None]:
     from pipeline import __version__
 
     out: dict[str, str | None] = {"parallax": __version__, "python": platform.python_version()}
-    for dist in ("numpy", "scipy", "trimesh", "embreex", "xatlas", "pymeshlab", "openimageio",
-                 "scikit-image", "isal"):
+    for dist in ("numpy", "scipy", "trimesh", "embreex", "xatlas", "pymeshlab", "openimageio", "scikit-image", "isal"):
         try:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:

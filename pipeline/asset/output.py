@@ -69,8 +69,10 @@ def validate_name(name: str, what: str = "--name") -> str:
         raise UserError(f"{what} is empty: give a plain file name such as brick_wall")
     bad = [c for c in ("/", "\\", "\0") if c in text] + ([os.sep] if os.sep not in "/\\" and os.sep in text else [])
     if bad or os.path.isabs(text) or text in (".", ".."):
-        raise UserError(f"{what} {text!r} is not a plain file name: it must not contain '/' or '\\' or be "
-                        "'.' or '..' (the files are written inside --out)")
+        raise UserError(
+            f"{what} {text!r} is not a plain file name: it must not contain '/' or '\\' or be "
+            "'.' or '..' (the files are written inside --out)"
+        )
     return text
 
 
@@ -91,7 +93,7 @@ def asset_owned_files(folder: str) -> set[str] | None:
     if isinstance(doc.get("mesh"), str):
         names.add(doc["mesh"])
     files = doc.get("files")
-    for entry in (files.values() if isinstance(files, dict) else ()):
+    for entry in files.values() if isinstance(files, dict) else ():
         if isinstance(entry, dict) and isinstance(entry.get("path"), str):
             names.add(entry["path"])
     return {n for n in names if n and "/" not in n and "\\" not in n and n not in (".", "..")}
@@ -138,8 +140,9 @@ def check_output(out: str, *, force: bool = False, inputs: Sequence[str | None] 
     if os.path.islink(out) and os.path.isdir(out):
         out = os.path.realpath(out)  # a link to the asset folder: the swap happens where it points
     if os.path.lexists(out) and not os.path.isdir(out):
-        raise UserError("--out exists and is not a folder: give a folder path (a new or empty folder, "
-                        "or an earlier asset)", out)
+        raise UserError(
+            "--out exists and is not a folder: give a folder path (a new or empty folder, or an earlier asset)", out
+        )
     # the nearest existing ancestor must be a writable folder
     probe = os.path.dirname(out)
     while not os.path.lexists(probe):
@@ -147,8 +150,7 @@ def check_output(out: str, *, force: bool = False, inputs: Sequence[str | None] 
     if not os.path.isdir(probe):
         raise UserError(f"--out lies under {probe!r}, which is a file, not a folder: choose another --out", out)
     if not os.access(probe, os.W_OK | os.X_OK):
-        raise UserError("cannot write the asset: the folder is read-only or not writable "
-                        "(choose another --out)", probe)
+        raise UserError("cannot write the asset: the folder is read-only or not writable (choose another --out)", probe)
     if os.path.isdir(out):
         _refuse_unless_owned(out, force, inputs)
     return out
@@ -162,15 +164,19 @@ def _refuse_unless_owned(out: str, force: bool, inputs: Sequence[str | None]) ->
     if not entries or asset_owned_files(out) is not None:
         return
     if not force:
-        raise UserError(f"--out is a folder that is not a parallax asset (no asset.json with "
-                        f"\"schema\": \"{SCHEMA}\") and holds {len(entries)} entries ({_summary(entries)}): "
-                        "a bake writes only into a new, empty or asset folder; choose another --out, "
-                        f"or pass --force to delete these {len(entries)} entries and replace the folder", out)
+        raise UserError(
+            f"--out is a folder that is not a parallax asset (no asset.json with "
+            f'"schema": "{SCHEMA}") and holds {len(entries)} entries ({_summary(entries)}): '
+            "a bake writes only into a new, empty or asset folder; choose another --out, "
+            f"or pass --force to delete these {len(entries)} entries and replace the folder",
+            out,
+        )
     home = os.path.expanduser("~")
     if _within(os.getcwd(), out):
         raise UserError("--force refused: --out is the current folder or holds it; give a subfolder", out)
-    if os.path.realpath(out) in (os.path.realpath(os.sep), os.path.realpath(home)) or \
-            os.path.dirname(os.path.realpath(out)) == os.path.realpath(out):
+    if os.path.realpath(out) in (os.path.realpath(os.sep), os.path.realpath(home)) or os.path.dirname(
+        os.path.realpath(out)
+    ) == os.path.realpath(out):
         raise UserError("--force refused: --out is a filesystem root or the home folder", out)
     for path in inputs:
         if path and _within(os.path.abspath(path), out):
@@ -333,8 +339,9 @@ def _recover_legacy(out: str) -> list[str]:
         if restore:
             os.rename(candidate, out)
         shutil.rmtree(path, ignore_errors=True)  # already gone when it was the asset itself
-        done.append(f"restored the asset {out} from {name}" if restore
-                    else f"removed the leftover {name} of an earlier version")
+        done.append(
+            f"restored the asset {out} from {name}" if restore else f"removed the leftover {name} of an earlier version"
+        )
     return done
 
 
@@ -357,8 +364,7 @@ def _move_extras(src: str, dst: str, owned: set[str]) -> list[str]:
 class StagedOutput:
     """The staging folder of one bake: write the new asset into ``path``; ``commit`` swaps it in."""
 
-    def __init__(self, out: str, force: bool, inputs: Sequence[str | None],
-                 log: Callable[[str], None] | None) -> None:
+    def __init__(self, out: str, force: bool, inputs: Sequence[str | None], log: Callable[[str], None] | None) -> None:
         self.out = out
         self.parent, self.base = os.path.split(out)
         self.force, self.inputs, self.log = force, inputs, log
@@ -405,8 +411,10 @@ class StagedOutput:
             owned = asset_owned_files(self.out)
             new_names = set(_listing(self.path))
             if owned is None:  # --force on a folder that is not ours: it is deleted whole
-                print(f"warning: --force: deleting the {len(old_entries)} entries of {self.out}: "
-                      f"{_summary(old_entries)}", file=sys.stderr)
+                print(
+                    f"warning: --force: deleting the {len(old_entries)} entries of {self.out}: {_summary(old_entries)}",
+                    file=sys.stderr,
+                )
                 extras = []
             else:
                 extras = [n for n in old_entries if n not in owned and n not in new_names]
@@ -443,8 +451,9 @@ def _publish_modes(folder: str) -> None:
 
 
 @contextmanager
-def staged_output(out: str, *, force: bool = False, inputs: Sequence[str | None] = (),
-                  log: Callable[[str], None] | None = None) -> Iterator[StagedOutput]:
+def staged_output(
+    out: str, *, force: bool = False, inputs: Sequence[str | None] = (), log: Callable[[str], None] | None = None
+) -> Iterator[StagedOutput]:
     """Stage a new asset beside ``out`` and swap it in when the block succeeds.
 
     Write every file of the new asset into ``staged.path``. On an exception (or a signal) the
@@ -477,8 +486,11 @@ def staged_output(out: str, *, force: bool = False, inputs: Sequence[str | None]
             if not (staged.path and exc.path and exc.path.startswith(staged.path + os.sep)):
                 raise
             full = " (the disk is full)" if _nearly_full(staged.parent) else ""
-            raise UserError(f"cannot write the asset{full}: {os.path.basename(exc.path)}: {exc.message}; "
-                            "the previous contents of --out are kept", out) from exc
+            raise UserError(
+                f"cannot write the asset{full}: {os.path.basename(exc.path)}: {exc.message}; "
+                "the previous contents of --out are kept",
+                out,
+            ) from exc
     finally:
         staged.discard()
 
@@ -493,11 +505,17 @@ def _nearly_full(folder: str) -> bool:
 
 def _write_error(exc: OSError, out: str) -> UserError:
     """An OSError while writing the asset, as a message a user can act on."""
-    what = {errno.ENOSPC: "the disk is full", errno.EROFS: "the filesystem is read-only",
-            errno.EACCES: "permission denied", errno.EPERM: "permission denied",
-            errno.EDQUOT: "the disk quota is exceeded", errno.ENAMETOOLONG: "the path is too long",
-            errno.EXDEV: "--out is a mount point (give a folder inside it)",
-            errno.EBUSY: "--out is busy or a mount point (give a folder inside it)"}.get(exc.errno)
+    what = {
+        errno.ENOSPC: "the disk is full",
+        errno.EROFS: "the filesystem is read-only",
+        errno.EACCES: "permission denied",
+        errno.EPERM: "permission denied",
+        errno.EDQUOT: "the disk quota is exceeded",
+        errno.ENAMETOOLONG: "the path is too long",
+        errno.EXDEV: "--out is a mount point (give a folder inside it)",
+        errno.EBUSY: "--out is busy or a mount point (give a folder inside it)",
+    }.get(exc.errno)
     where = f" ({exc.filename})" if exc.filename else ""
-    return UserError(f"cannot write the asset: {what or exc.strerror or exc}{where}; "
-                     "the previous contents of --out are kept", out)
+    return UserError(
+        f"cannot write the asset: {what or exc.strerror or exc}{where}; the previous contents of --out are kept", out
+    )

@@ -57,9 +57,12 @@ def parallax_extras(material: dict) -> Optional[ParallaxExtras]:
     if not isinstance(extras, dict):
         return None
     normal_y = extras.get("normal_y") if extras.get("normal_y") in ("gl", "dx") else "gl"
-    common = dict(height_scale_uv=_number(extras.get("height_scale_uv")),
-                  depth_of_zero_height=_number(extras.get("depth_of_zero_height")),
-                  uv_per_object_unit=_number(extras.get("uv_per_object_unit")), normal_y=normal_y)
+    common = dict(
+        height_scale_uv=_number(extras.get("height_scale_uv")),
+        depth_of_zero_height=_number(extras.get("depth_of_zero_height")),
+        uv_per_object_unit=_number(extras.get("uv_per_object_unit")),
+        normal_y=normal_y,
+    )
     if extras.get("depthIn") != DEPTH_IN_NORMAL_ALPHA or not isinstance(material.get("normalTexture"), dict):
         return None
     return ParallaxExtras(DEPTH_IN_NORMAL_ALPHA, **common)

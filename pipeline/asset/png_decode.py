@@ -40,14 +40,15 @@ def _chunks(data: bytes, where: str) -> dict[bytes, list[bytes]]:
     while True:
         if pos + 8 > len(data):
             raise UserError("cannot decode image (PNG ends before its IEND chunk): the file may be truncated", where)
-        length, kind = struct.unpack(">I4s", data[pos:pos + 8])
-        body = data[pos + 8:pos + 8 + length]
-        crc = data[pos + 8 + length:pos + 12 + length]
+        length, kind = struct.unpack(">I4s", data[pos : pos + 8])
+        body = data[pos + 8 : pos + 8 + length]
+        crc = data[pos + 8 + length : pos + 12 + length]
         if len(body) != length or len(crc) != 4:
             raise UserError("cannot decode image (PNG chunk cut short): the file may be truncated", where)
         if struct.unpack(">I", crc)[0] != zlib.crc32(body, zlib.crc32(kind)) & 0xFFFFFFFF:
-            raise UserError(f"cannot decode image (PNG chunk {kind.decode('latin-1')!r} fails its CRC): "
-                            "the file is damaged", where)
+            raise UserError(
+                f"cannot decode image (PNG chunk {kind.decode('latin-1')!r} fails its CRC): the file is damaged", where
+            )
         chunks.setdefault(kind, []).append(body)
         pos += 12 + length
         if kind == b"IEND":
@@ -70,8 +71,9 @@ def _unfilter(lines: np.ndarray, bpp: int, where: str) -> np.ndarray:
     """
     kinds, data = lines[:, 0], lines[:, 1:]
     if kinds.size and int(kinds.max()) > 4:
-        raise UserError(f"cannot decode image (PNG row filter type {int(kinds.max())} is not 0 .. 4): "
-                        "the file is damaged", where)
+        raise UserError(
+            f"cannot decode image (PNG row filter type {int(kinds.max())} is not 0 .. 4): the file is damaged", where
+        )
     h, rowbytes = data.shape
     out = np.empty_like(data)
     above = np.zeros(rowbytes, np.uint8)  # the row above row 0 is zeros
@@ -103,7 +105,7 @@ def _samples(rows: np.ndarray, width: int, channels: int, bits: int) -> np.ndarr
     per_byte = 8 // bits
     shifts = (8 - bits * (np.arange(per_byte) + 1)).astype(np.uint8)
     unpacked = (rows[:, :, None] >> shifts) & np.uint8((1 << bits) - 1)
-    return unpacked.reshape(h, -1)[:, :width * channels].reshape(h, width, channels)
+    return unpacked.reshape(h, -1)[:, : width * channels].reshape(h, width, channels)
 
 
 def _to_float(samples: np.ndarray, scale: int) -> np.ndarray:
@@ -140,8 +142,11 @@ def decode_png(data: bytes, where: str, max_values: int | None = None) -> np.nda
         raise UserError("cannot decode image (PNG has no valid IHDR chunk): the file is damaged", where)
     width, height, bits, color, compression, filtering, interlace = struct.unpack(">IIBBBBB", chunks[b"IHDR"][0])
     if color not in _CHANNELS or bits not in _DEPTHS[color] or compression or filtering or interlace > 1:
-        raise UserError(f"cannot decode image (PNG header: colour type {color}, {bits} bits, compression "
-                        f"{compression}, filter {filtering}, interlace {interlace} is not valid)", where)
+        raise UserError(
+            f"cannot decode image (PNG header: colour type {color}, {bits} bits, compression "
+            f"{compression}, filter {filtering}, interlace {interlace} is not valid)",
+            where,
+        )
     stored = _CHANNELS[color]
     palette = np.frombuffer(chunks[b"PLTE"][0], np.uint8).reshape(-1, 3) if b"PLTE" in chunks else None
     if color == 3 and palette is None:
@@ -149,13 +154,16 @@ def decode_png(data: bytes, where: str, max_values: int | None = None) -> np.nda
     trns = chunks.get(b"tRNS", [None])[0] if color in (0, 2, 3) else None
     channels = (3 if color == 3 else stored) + (trns is not None)
     if width < 1 or height < 1:
-        raise UserError(f"image header gives an empty size ({width} x {height}, {channels} channels): "
-                        "the file is damaged", where)
+        raise UserError(
+            f"image header gives an empty size ({width} x {height}, {channels} channels): the file is damaged", where
+        )
     limit = max_texels() if max_values is None else int(max_values)
     if width * height * channels > limit:
-        raise UserError(f"image is {width} x {height} x {channels} channels = {width * height * channels} values, "
-                        f"more than the limit {limit} (set PARALLAX_MAX_TEXELS to raise it, or give a smaller map)",
-                        where)
+        raise UserError(
+            f"image is {width} x {height} x {channels} channels = {width * height * channels} values, "
+            f"more than the limit {limit} (set PARALLAX_MAX_TEXELS to raise it, or give a smaller map)",
+            where,
+        )
 
     passes = _ADAM7 if interlace else ((0, 0, 1, 1),)
     shapes = [(-(-(height - r0) // dr), -(-(width - c0) // dc)) for r0, c0, dr, dc in passes]
@@ -175,7 +183,7 @@ def decode_png(data: bytes, where: str, max_values: int | None = None) -> np.nda
     for (r0, c0, dr, dc), (h, w), rb in zip(passes, shapes, rowbytes):
         if not (h and w):
             continue  # an empty pass of a small interlaced image stores no rows
-        lines = buffer[pos:pos + h * (1 + rb)].reshape(h, 1 + rb)
+        lines = buffer[pos : pos + h * (1 + rb)].reshape(h, 1 + rb)
         pos += h * (1 + rb)
         samples[r0::dr, c0::dc] = _samples(_unfilter(lines, bpp, where), w, stored, bits)
 
@@ -187,12 +195,12 @@ def decode_png(data: bytes, where: str, max_values: int | None = None) -> np.nda
         pixels = palette[index]
         if trns is not None:
             alpha = np.full(256, 255, np.uint8)
-            alpha[:len(trns)] = np.frombuffer(trns[:256], np.uint8)
+            alpha[: len(trns)] = np.frombuffer(trns[:256], np.uint8)
             pixels = np.concatenate([pixels, alpha[index][:, :, None]], axis=2)
         return _to_float(pixels, 255)
     scale = (1 << bits) - 1
     if trns is not None:
-        key = np.array(struct.unpack(f">{stored}H", trns[:2 * stored]), np.uint16) & scale
+        key = np.array(struct.unpack(f">{stored}H", trns[: 2 * stored]), np.uint16) & scale
         alpha = np.where(np.all(samples == key, axis=2), 0, scale).astype(samples.dtype)
         samples = np.concatenate([samples, alpha[:, :, None]], axis=2)
     if bits < 8:  # OpenImageIO expands low-depth grey to 8 bits first (libpng: v * 255 / (2^bits - 1))

@@ -25,7 +25,7 @@ from pipeline.geometry.padding import nearest_source, pad
 from pipeline.geometry.raster import rasterize
 
 SAMPLES_PER_TILE = 1 << 16  # sample slots (covered or not) per tile: small tiles stay in cache and
-                            # keep every core busy; each is rasterised, traced and shaded by one thread
+# keep every core busy; each is rasterised, traced and shaded by one thread
 
 
 @dataclass(frozen=True)
@@ -75,8 +75,17 @@ def sample_atlas(cfg: BakeConfig, low: LowPoly, cage: np.ndarray | None, rays: R
     res, ss = cfg.resolution, cfg.supersample
     W = H = res
     grid = TexelGrid(H, W, cfg.normal_y)
-    shader = SampleShader(low, cage, rays.high_faces, rays.high_normals, rays.scene, rays.front, rays.back,
-                          rays.high_face_normals, rays.orientation)
+    shader = SampleShader(
+        low,
+        cage,
+        rays.high_faces,
+        rays.high_normals,
+        rays.scene,
+        rays.front,
+        rays.back,
+        rays.high_face_normals,
+        rays.orientation,
+    )
     uv_tri = low.uvs[low.faces]
     tile_rows = max(1, min(cfg.tile, SAMPLES_PER_TILE // (W * ss * ss)))
     tiles = list(range(0, H, tile_rows))
@@ -145,17 +154,27 @@ class BakedMaps:
     stats: dict
 
 
-def finish_maps(cfg: BakeConfig, low: LowPoly, grid: TexelGrid, rays: Rays, stage: Stages,
-                cage: np.ndarray | None = None) -> BakedMaps:
+def finish_maps(
+    cfg: BakeConfig, low: LowPoly, grid: TexelGrid, rays: Rays, stage: Stages, cage: np.ndarray | None = None
+) -> BakedMaps:
     """Accept hits, check coverage, pad every map by ``cfg.padding`` texels, derive depth and
     height normals."""
     with stage("hits"):
         from pipeline.bake.hits import accept_hits
 
         n_miss_rays = int(np.count_nonzero(grid.covered & ~grid.hit))
-        hit_stats = accept_hits(grid, low, rays.high_positions, rays.high_faces, rays.high_normals,
-                                max(rays.front, rays.back), cfg.reject_strays, cfg.miss_fallback, cfg.normal_y,
-                                cage)
+        hit_stats = accept_hits(
+            grid,
+            low,
+            rays.high_positions,
+            rays.high_faces,
+            rays.high_normals,
+            max(rays.front, rays.back),
+            cfg.reject_strays,
+            cfg.miss_fallback,
+            cfg.normal_y,
+            cage,
+        )
     with stage("shading"):
         covered, hit_t = grid.covered, grid.hit
         texels = covered.size
@@ -164,9 +183,12 @@ def finish_maps(cfg: BakeConfig, low: LowPoly, grid: TexelGrid, rays: Rays, stag
         if n_cov == 0:
             raise UserError("the low-poly covers no texel centre: its UVs are empty or degenerate", cfg.low)
         if n_miss_rays == n_cov or n_miss == n_cov:
-            raise UserError("every ray missed the high-poly: the low-poly does not overlap it "
-                            f"(front {rays.front:.4g}, back {rays.back:.4g} object units; check the meshes' "
-                            "placement or raise --front/--back)", cfg.low or cfg.high)
+            raise UserError(
+                "every ray missed the high-poly: the low-poly does not overlap it "
+                f"(front {rays.front:.4g}, back {rays.back:.4g} object units; check the meshes' "
+                "placement or raise --front/--back)",
+                cfg.low or cfg.high,
+            )
         h_min, h_max = maps.height_range(grid.height, hit_t)
         charts, utilization = chart_stats(low.uvs, low.faces, covered)
 
@@ -185,10 +207,25 @@ def finish_maps(cfg: BakeConfig, low: LowPoly, grid: TexelGrid, rays: Rays, stag
         del filled
         uvpu = maps.uv_per_object_unit(low.positions, low.uvs, low.faces)
 
-    stats = {"texels": texels, "covered": n_cov, "coverage": n_cov / texels,
-             "misses": n_miss, "miss_rate": n_miss / n_cov, "charts": charts, "atlas_utilization": utilization,
-             "ray_misses": n_miss_rays, "ray_miss_rate": n_miss_rays / n_cov,
-             "backfacing_samples": int(getattr(grid, "backfacing", 0)), **hit_stats.to_dict()}
-    images = {"normal": grid.normal, "normal_derived": derived, "depth": depth, "height": grid.height,
-              "mask": covered, "misses": covered & ~hit_t}
+    stats = {
+        "texels": texels,
+        "covered": n_cov,
+        "coverage": n_cov / texels,
+        "misses": n_miss,
+        "miss_rate": n_miss / n_cov,
+        "charts": charts,
+        "atlas_utilization": utilization,
+        "ray_misses": n_miss_rays,
+        "ray_miss_rate": n_miss_rays / n_cov,
+        "backfacing_samples": int(getattr(grid, "backfacing", 0)),
+        **hit_stats.to_dict(),
+    }
+    images = {
+        "normal": grid.normal,
+        "normal_derived": derived,
+        "depth": depth,
+        "height": grid.height,
+        "mask": covered,
+        "misses": covered & ~hit_t,
+    }
     return BakedMaps(images, h_min, h_max, depth_zero, uvpu, stats)

@@ -80,14 +80,25 @@ def bake(cfg: BakeConfig, log: Callable[[str], None] | None = None) -> dict:
     grid = sample_atlas(cfg, low, cage, rays, stage)
     baked = finish_maps(cfg, low, grid, rays, stage, cage)
     ss = cfg.supersample
-    stats = dict(baked.stats, rays=int(scene.rays_cast), samples_per_texel=ss * ss, front=front, back=back,
-                 high_winding={1.0: "outward", -1.0: "inward", 0.0: "mixed"}[measured[2]],
-                 xatlas_utilization=low.info.get("atlas_utilization"), unwrap_s=low.info.get("unwrap_s"))
-    log(f"bake      coverage {stats['coverage']:.1%}, miss rate {stats['miss_rate']:.2%} "
+    stats = dict(
+        baked.stats,
+        rays=int(scene.rays_cast),
+        samples_per_texel=ss * ss,
+        front=front,
+        back=back,
+        high_winding={1.0: "outward", -1.0: "inward", 0.0: "mixed"}[measured[2]],
+        xatlas_utilization=low.info.get("atlas_utilization"),
+        unwrap_s=low.info.get("unwrap_s"),
+    )
+    log(
+        f"bake      coverage {stats['coverage']:.1%}, miss rate {stats['miss_rate']:.2%} "
         f"(rays {stats['ray_miss_rate']:.2%}, {stats['fallback_closest']} closest-point fallbacks), "
-        f"height {baked.h_min:.4g} .. {baked.h_max:.4g}, {stats['rays']} rays")
-    log(f"hits      {stats['backfacing_samples']} samples on faces turned away dropped, "
-        f"{stats['rejected_strays']} stray texels rejected")
+        f"height {baked.h_min:.4g} .. {baked.h_max:.4g}, {stats['rays']} rays"
+    )
+    log(
+        f"hits      {stats['backfacing_samples']} samples on faces turned away dropped, "
+        f"{stats['rejected_strays']} stray texels rejected"
+    )
     warnings += result_warnings(stats)
     for w in warnings:
         log(f"warning: {w['message']}")

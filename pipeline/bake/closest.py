@@ -15,11 +15,11 @@ lowest triangle index, so the answer depends on each query point alone.
 
 import numpy as np
 
-CANDIDATES = 8         # candidate triangles per query in the first round
+CANDIDATES = 8  # candidate triangles per query in the first round
 QUERY_BATCH = 1 << 16  # query points x candidates per block (bounds the temporaries)
-MAX_CANDIDATES = 32    # the last round: the best of this many (exact when settled before)
-MAX_ANGLE = 60.0       # degrees: the fallback's closest point lies at most this far off the normal line
-BIG = 64               # at most this many outsized triangles are measured for every query
+MAX_CANDIDATES = 32  # the last round: the best of this many (exact when settled before)
+MAX_ANGLE = 60.0  # degrees: the fallback's closest point lies at most this far off the normal line
+BIG = 64  # at most this many outsized triangles are measured for every query
 
 
 class ClosestPoints:
@@ -87,7 +87,7 @@ class ClosestPoints:
             settled = []
             step = max(1, QUERY_BATCH // (k + len(self.big)))
             for s in range(0, len(todo), step):
-                sel = todo[s:s + step]
+                sel = todo[s : s + step]
                 p = points[sel]
                 dist, cand = self.tree.query(p, k=k)
                 dist, cand = dist.reshape(len(p), k), self.small[cand.reshape(len(p), k)]
@@ -149,16 +149,16 @@ def closest_on_triangles(p: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np
         done |= sel
 
     with np.errstate(divide="ignore", invalid="ignore"):
-        take((d1 <= 0) & (d2 <= 0), 0.0, 0.0)                                   # corner a
-        take((d3 >= 0) & (d4 <= d3), 1.0, 0.0)                                  # corner b
-        take((d6 >= 0) & (d5 <= d6), 0.0, 1.0)                                  # corner c
-        take((vc <= 0) & (d1 >= 0) & (d3 <= 0), d1 / (d1 - d3), 0.0)            # edge ab
-        take((vb <= 0) & (d2 >= 0) & (d6 <= 0), 0.0, d2 / (d2 - d6))            # edge ac
+        take((d1 <= 0) & (d2 <= 0), 0.0, 0.0)  # corner a
+        take((d3 >= 0) & (d4 <= d3), 1.0, 0.0)  # corner b
+        take((d6 >= 0) & (d5 <= d6), 0.0, 1.0)  # corner c
+        take((vc <= 0) & (d1 >= 0) & (d3 <= 0), d1 / (d1 - d3), 0.0)  # edge ab
+        take((vb <= 0) & (d2 >= 0) & (d6 <= 0), 0.0, d2 / (d2 - d6))  # edge ac
         e_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
         take((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0), 1.0 - e_bc, e_bc)  # edge bc
         denom = va + vb + vc
         inside_v, inside_w = vb / denom, vc / denom
-        take(np.ones(shape, dtype=bool), inside_v, inside_w)                    # face interior
+        take(np.ones(shape, dtype=bool), inside_v, inside_w)  # face interior
     bad = ~(np.isfinite(v) & np.isfinite(w))  # degenerate triangles: their first corner
     v[bad], w[bad] = 0.0, 0.0
     u = 1.0 - v - w
@@ -166,8 +166,9 @@ def closest_on_triangles(p: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np
     return closest, np.stack([u, v, w], axis=-1)
 
 
-def texel_surface(low, face: np.ndarray, rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def texel_surface(
+    low, face: np.ndarray, rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The low-poly surface at texel centres: position, normal, tangent and tangent sign.
 
     Parameters
@@ -208,9 +209,14 @@ def texel_surface(low, face: np.ndarray, rows: np.ndarray, cols: np.ndarray, sha
     return at(low.positions), n, at(low.tangents[:, :3]), low.tangents[low.faces[face, 0], 3].astype(np.float32)
 
 
-def closest_fallback(points: np.ndarray, normals: np.ndarray, high_positions: np.ndarray, high_faces: np.ndarray,
-                     high_normals: np.ndarray, max_distance: float
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def closest_fallback(
+    points: np.ndarray,
+    normals: np.ndarray,
+    high_positions: np.ndarray,
+    high_faces: np.ndarray,
+    high_normals: np.ndarray,
+    max_distance: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Height and world normal of the closest high-poly point, for texels whose rays missed.
 
     Parameters

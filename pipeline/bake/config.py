@@ -106,11 +106,15 @@ class BakeConfig:
         if self.padding is None:  # the default shrinks with small maps
             object.__setattr__(self, "padding", min(DEFAULT_PADDING, int(self.resolution) // 2))
         if self.padding < 0 or self.padding > self.resolution // 2:
-            raise UserError(f"padding {self.padding} is out of range for resolution {self.resolution}: "
-                            f"use 0 .. {self.resolution // 2} texels (at most half the map)")
+            raise UserError(
+                f"padding {self.padding} is out of range for resolution {self.resolution}: "
+                f"use 0 .. {self.resolution // 2} texels (at most half the map)"
+            )
         if self.max_chart_area is not None and not (0.0 <= self.max_chart_area <= 1.0):
-            raise UserError(f"max_chart_area {self.max_chart_area} is out of range: give a fraction of the "
-                            "surface in (0, 1], or 0 for no cap")
+            raise UserError(
+                f"max_chart_area {self.max_chart_area} is out of range: give a fraction of the "
+                "surface in (0, 1], or 0 for no cap"
+            )
         if self.name is not None:
             from pipeline.asset.output import validate_name
 

@@ -27,10 +27,10 @@ import numpy as np
 
 from pipeline.geometry.normals import face_cross
 
-FLAT_FRACTION = 0.9   # share of faces whose corner normals are their face normal: flat shading
-FLAT_DEGREES = 1.0    # a corner normal this close to the face normal counts as the face's
+FLAT_FRACTION = 0.9  # share of faces whose corner normals are their face normal: flat shading
+FLAT_DEGREES = 1.0  # a corner normal this close to the face normal counts as the face's
 SMOOTH_DEGREES = 2.0  # ... and the surface is curved: the smooth normals differ by this (median)
-OVERLAP_MIN = 0.5     # bounding boxes: intersection over union below this is a mismatch
+OVERLAP_MIN = 0.5  # bounding boxes: intersection over union below this is a mismatch
 SCALE_RANGE = (0.8, 1.25)  # ... or a diagonal ratio outside this
 MISS_RATE = 0.05
 STRAY_FRACTION = 0.001  # stray hits are reported when they touch more than this share of the texels
@@ -73,8 +73,11 @@ def flat_shading(positions: np.ndarray, normals: np.ndarray, faces: np.ndarray) 
     unit = unit / np.maximum(np.linalg.norm(unit, axis=1, keepdims=True), 1e-20)
     off = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", smooth, unit), -1.0, 1.0)))
     used = np.unique(np.asarray(faces))
-    return {"flat_faces": float(flat.mean()), "split_vertices": float((counts[group] > 1).mean()),
-            "smooth_deviation_deg": float(np.median(off[used])) if len(used) else 0.0}
+    return {
+        "flat_faces": float(flat.mean()),
+        "split_vertices": float((counts[group] > 1).mean()),
+        "smooth_deviation_deg": float(np.median(off[used])) if len(used) else 0.0,
+    }
 
 
 def bounds_overlap(high_positions: np.ndarray, low_positions: np.ndarray) -> dict:
@@ -97,9 +100,12 @@ def bounds_overlap(high_positions: np.ndarray, low_positions: np.ndarray) -> dic
     inter = np.clip(np.minimum(hh, lh) - np.maximum(hl, ll), 0.0, None).prod()
     union = (hh - hl).prod() + (lh - ll).prod() - inter
     offset = 0.5 * (ll + lh) - 0.5 * (hl + hh)
-    return {"iou": float(inter / union) if union > 0 else 0.0, "offset": [float(x) for x in offset],
-            "offset_diagonals": float(np.linalg.norm(offset) / max(d_high, 1e-30)),
-            "scale": float(d_low / max(d_high, 1e-30))}
+    return {
+        "iou": float(inter / union) if union > 0 else 0.0,
+        "offset": [float(x) for x in offset],
+        "offset_diagonals": float(np.linalg.norm(offset) / max(d_high, 1e-30)),
+        "scale": float(d_low / max(d_high, 1e-30)),
+    }
 
 
 def input_warnings(high_positions: np.ndarray, low, low_source: str) -> list[dict]:
@@ -114,24 +120,34 @@ def input_warnings(high_positions: np.ndarray, low, low_source: str) -> list[dic
     out = []
     if low.info.get("normals_source") == "file":
         flat = flat_shading(low.positions, low.normals, low.faces)
-        if (flat["flat_faces"] >= FLAT_FRACTION and flat["split_vertices"] >= 0.5
-                and flat["smooth_deviation_deg"] >= SMOOTH_DEGREES):
-            out.append(_warning(
-                "flat_shaded_low",
-                f"the low-poly's normals are flat: {flat['flat_faces']:.0%} of its faces carry their face "
-                f"normal at every corner ({flat['split_vertices']:.0%} of the vertices split), so the maps bake "
-                "faceted; use --low-normals smooth (welds by position, then smooths)", **flat))
+        if (
+            flat["flat_faces"] >= FLAT_FRACTION
+            and flat["split_vertices"] >= 0.5
+            and flat["smooth_deviation_deg"] >= SMOOTH_DEGREES
+        ):
+            out.append(
+                _warning(
+                    "flat_shaded_low",
+                    f"the low-poly's normals are flat: {flat['flat_faces']:.0%} of its faces carry their face "
+                    f"normal at every corner ({flat['split_vertices']:.0%} of the vertices split), so the maps bake "
+                    "faceted; use --low-normals smooth (welds by position, then smooths)",
+                    **flat,
+                )
+            )
     if low_source == "file":
         box = bounds_overlap(high_positions, low.positions)
         lo, hi = SCALE_RANGE
         if box["iou"] < OVERLAP_MIN or not (lo <= box["scale"] <= hi):
             off = ", ".join(f"{x:.4g}" for x in box["offset"])
-            out.append(_warning(
-                "bounds_mismatch",
-                f"the high-poly's and low-poly's bounding boxes barely match: overlap {box['iou']:.0%} "
-                f"(intersection over union), low centre offset by ({off}) = {box['offset_diagonals']:.2f} "
-                f"high-poly diagonals, size ratio {box['scale']:.3g}; are they in the same frame and units?",
-                **box))
+            out.append(
+                _warning(
+                    "bounds_mismatch",
+                    f"the high-poly's and low-poly's bounding boxes barely match: overlap {box['iou']:.0%} "
+                    f"(intersection over union), low centre offset by ({off}) = {box['offset_diagonals']:.2f} "
+                    f"high-poly diagonals, size ratio {box['scale']:.3g}; are they in the same frame and units?",
+                    **box,
+                )
+            )
     return out
 
 
@@ -140,29 +156,42 @@ def result_warnings(stats: dict) -> list[dict]:
     out = []
     ray_rate = stats.get("ray_miss_rate", stats.get("miss_rate", 0.0))
     if ray_rate > MISS_RATE or stats.get("miss_rate", 0.0) > MISS_RATE:
-        out.append(_warning(
-            "high_miss_rate",
-            f"{ray_rate:.1%} of the covered texels' rays found no high-poly surface "
-            f"({stats.get('misses', 0)} texels, {stats.get('miss_rate', 0.0):.1%}, still missing after the "
-            f"closest-point fallback); check the meshes' placement or raise --front/--back "
-            f"(now {stats.get('front', 0):.4g} / {stats.get('back', 0):.4g})",
-            ray_miss_rate=ray_rate, miss_rate=stats.get("miss_rate", 0.0), misses=stats.get("misses", 0),
-            front=stats.get("front"), back=stats.get("back")))
+        out.append(
+            _warning(
+                "high_miss_rate",
+                f"{ray_rate:.1%} of the covered texels' rays found no high-poly surface "
+                f"({stats.get('misses', 0)} texels, {stats.get('miss_rate', 0.0):.1%}, still missing after the "
+                f"closest-point fallback); check the meshes' placement or raise --front/--back "
+                f"(now {stats.get('front', 0):.4g} / {stats.get('back', 0):.4g})",
+                ray_miss_rate=ray_rate,
+                miss_rate=stats.get("miss_rate", 0.0),
+                misses=stats.get("misses", 0),
+                front=stats.get("front"),
+                back=stats.get("back"),
+            )
+        )
     if stats.get("high_winding") == "mixed":
-        out.append(_warning(
-            "mixed_winding",
-            "the high-poly's faces are wound both ways (more than 5 % of the probe hits face each way): "
-            "hits on faces turned away could not be told from the surface, so that test was off",
-            high_winding="mixed"))
+        out.append(
+            _warning(
+                "mixed_winding",
+                "the high-poly's faces are wound both ways (more than 5 % of the probe hits face each way): "
+                "hits on faces turned away could not be told from the surface, so that test was off",
+                high_winding="mixed",
+            )
+        )
     rejected, back = stats.get("rejected_strays", 0), stats.get("backfacing_samples", 0)
     affected = rejected + back / max(1, stats.get("samples_per_texel", 1))
     if affected > STRAY_FRACTION * stats.get("covered", 0):
-        out.append(_warning(
-            "stray_hits",
-            f"hits that were not this part's surface: {back} samples met faces turned away (dropped), "
-            f"{rejected} texels had heights off their neighbourhood (rejected, filled from neighbours)",
-            backfacing_samples=back, rejected_strays=rejected,
-            fallback_closest=stats.get("fallback_closest", 0)))
+        out.append(
+            _warning(
+                "stray_hits",
+                f"hits that were not this part's surface: {back} samples met faces turned away (dropped), "
+                f"{rejected} texels had heights off their neighbourhood (rejected, filled from neighbours)",
+                backfacing_samples=back,
+                rejected_strays=rejected,
+                fallback_closest=stats.get("fallback_closest", 0),
+            )
+        )
     return out
 
 

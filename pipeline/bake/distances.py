@@ -12,14 +12,15 @@ from pipeline.geometry.raster import rasterize
 if TYPE_CHECKING:
     from pipeline.bake.prepare import LowPoly
 
-GAP_RATIO = 2.0    # a jump by this factor between sorted probe distances ends the surface's own
-FRONT_MARGIN = 1.5 # front = this x the largest outward distance below the first jump
+GAP_RATIO = 2.0  # a jump by this factor between sorted probe distances ends the surface's own
+FRONT_MARGIN = 1.5  # front = this x the largest outward distance below the first jump
 BACK_MARGIN = 1.5  # back = this x the 95th percentile of inward distances
 MIXED_WINDING = 0.05  # more than this share of nearest probe hits facing each way: mixed winding
 
 
-def default_distances(scene: RayScene, high_positions: np.ndarray, low: "LowPoly", probe: int = 128,
-                      high_faces: np.ndarray | None = None) -> tuple[float, float]:
+def default_distances(
+    scene: RayScene, high_positions: np.ndarray, low: "LowPoly", probe: int = 128, high_faces: np.ndarray | None = None
+) -> tuple[float, float]:
     """Default ray distances (front, back) in object units, measured from the meshes.
 
     See :func:`probe_distances` (this is its first two results).
@@ -28,9 +29,14 @@ def default_distances(scene: RayScene, high_positions: np.ndarray, low: "LowPoly
     return front, back
 
 
-def probe_distances(scene: RayScene, high_positions: np.ndarray, low: "LowPoly", probe: int = 128,
-                    high_faces: np.ndarray | None = None, face_normals: np.ndarray | None = None
-                    ) -> tuple[float, float, float]:
+def probe_distances(
+    scene: RayScene,
+    high_positions: np.ndarray,
+    low: "LowPoly",
+    probe: int = 128,
+    high_faces: np.ndarray | None = None,
+    face_normals: np.ndarray | None = None,
+) -> tuple[float, float, float]:
     """Default ray distances (front, back) and the high-poly's orientation, from probe rays.
 
     Probe points: the low-poly's vertices and its surface rasterised at ``probe``² texels. From
@@ -82,8 +88,9 @@ def probe_distances(scene: RayScene, high_positions: np.ndarray, low: "LowPoly",
         fn = face_normals if face_normals is not None else face_cross(high_positions, high_faces)
         near_a = np.isfinite(ta) & (ta <= tb)
         near_b = np.isfinite(tb) & ~near_a
-        facing = np.concatenate([np.einsum("ij,ij->i", fn[fa[near_a]], nrm[near_a]),
-                                 np.einsum("ij,ij->i", fn[fb[near_b]], nrm[near_b])])
+        facing = np.concatenate(
+            [np.einsum("ij,ij->i", fn[fa[near_a]], nrm[near_a]), np.einsum("ij,ij->i", fn[fb[near_b]], nrm[near_b])]
+        )
         against = np.count_nonzero(facing < 0) / max(1, len(facing))
         if against > 0.5:
             orientation = -1.0

@@ -44,14 +44,30 @@ def write_maps(folder: str, images: dict, res: int) -> dict:
     def png(key, channels, bits, rows):
         fname = MAP_FILES[key]
         sha, size = imageio.write_png_rows(os.path.join(folder, fname), res, res, channels, bits, rows)
-        return key, {"path": fname, "sha256": sha, "bytes": size, "width": res, "height": res,
-                     "channels": channels, "bits": bits, "format": "png"}
+        return key, {
+            "path": fname,
+            "sha256": sha,
+            "bytes": size,
+            "width": res,
+            "height": res,
+            "channels": channels,
+            "bits": bits,
+            "format": "png",
+        }
 
     def exr():
         fname = MAP_FILES["height"]
         path = imageio.write_exr(os.path.join(folder, fname), images["height"])
-        return "height", {"path": fname, "sha256": file_sha256(path), "bytes": os.path.getsize(path),
-                          "width": res, "height": res, "channels": 1, "bits": 32, "format": "exr"}
+        return "height", {
+            "path": fname,
+            "sha256": file_sha256(path),
+            "bytes": os.path.getsize(path),
+            "width": res,
+            "height": res,
+            "channels": 1,
+            "bits": 32,
+            "format": "exr",
+        }
 
     jobs = [
         exr,
@@ -80,38 +96,61 @@ def write_cone(folder: str, depth_u16: np.ndarray, res: int, files: dict, stage:
     ratio = cone_mod.relaxed_cone_map(depth, tile=False)
     path = os.path.join(folder, MAP_FILES["cone"])
     write_cone_png(path, ratio)
-    files["cone"] = {"path": MAP_FILES["cone"], "sha256": file_sha256(path), "bytes": os.path.getsize(path),
-                     "width": res, "height": res, "channels": 1, "bits": 16, "format": "png"}
+    files["cone"] = {
+        "path": MAP_FILES["cone"],
+        "sha256": file_sha256(path),
+        "bytes": os.path.getsize(path),
+        "width": res,
+        "height": res,
+        "channels": 1,
+        "bits": 16,
+        "format": "png",
+    }
     stage.add("cone", time.perf_counter() - t0)
-    return {"file": MAP_FILES["cone"], "method": "relaxed cone stepping (Policarpo & Oliveira, GPU Gems 3 ch. 18)",
-            "encoding": "value e = sqrt(ratio), 16-bit, rounded down; ratio = UV units of horizontal travel "
-                        "per unit of normalised depth; sample at LOD 0 (see docs/CONE.md)",
-            "max_ratio": float(cone_mod.CONE_RATIO_MAX), "tile": False,
-            "ratio_min": float(ratio.min()), "ratio_max": float(ratio.max())}
+    return {
+        "file": MAP_FILES["cone"],
+        "method": "relaxed cone stepping (Policarpo & Oliveira, GPU Gems 3 ch. 18)",
+        "encoding": "value e = sqrt(ratio), 16-bit, rounded down; ratio = UV units of horizontal travel "
+        "per unit of normalised depth; sample at LOD 0 (see docs/CONE.md)",
+        "max_ratio": float(cone_mod.CONE_RATIO_MAX),
+        "tile": False,
+        "ratio_min": float(ratio.min()),
+        "ratio_max": float(ratio.max()),
+    }
 
 
 def _material(name: str, cfg: BakeConfig, baked: BakedMaps) -> dict:
     """The GLB's glTF material: the normal map, and the depth map with its scale in ``extras``."""
     return {
         "name": name,
-        "pbrMetallicRoughness": {"baseColorFactor": [0.8, 0.8, 0.8, 1.0], "metallicFactor": 0.0,
-                                 "roughnessFactor": 0.6},
+        "pbrMetallicRoughness": {
+            "baseColorFactor": [0.8, 0.8, 0.8, 1.0],
+            "metallicFactor": 0.0,
+            "roughnessFactor": 0.6,
+        },
         # normal_depth.png: RGB = the normal map, A = depth. glTF tools renumber texture indices
         # (an index in extras goes stale) and prune images no material slot uses, but they keep
         # the normal texture, its alpha included, and material extras (docs/ENGINES.md).
         "normalTexture": {"index": "normal_depth", "scale": 1.0},
-        "extras": {"parallax": {
-            "depthIn": "normalTexture.alpha",
-            "convention": "depth: white = deep; depth = (height_max - height) / (height_max - height_min); "
-                          "uv -= V.xy / V.z * depth * height_scale_uv",
-            "height_scale_uv": (baked.h_max - baked.h_min) * baked.uv_per_unit,
-            "depth_of_zero_height": baked.depth_zero, "uv_per_object_unit": baked.uv_per_unit,
-            "height_min": baked.h_min, "height_max": baked.h_max, "normal_y": cfg.normal_y}},
+        "extras": {
+            "parallax": {
+                "depthIn": "normalTexture.alpha",
+                "convention": "depth: white = deep; depth = (height_max - height) / (height_max - height_min); "
+                "uv -= V.xy / V.z * depth * height_scale_uv",
+                "height_scale_uv": (baked.h_max - baked.h_min) * baked.uv_per_unit,
+                "depth_of_zero_height": baked.depth_zero,
+                "uv_per_object_unit": baked.uv_per_unit,
+                "height_min": baked.h_min,
+                "height_max": baked.h_max,
+                "normal_y": cfg.normal_y,
+            }
+        },
     }
 
 
-def export(cfg: BakeConfig, *, high: Mesh, low: LowPoly, baked: BakedMaps, stats: dict, stage: Stages,
-           t_start: float) -> dict:
+def export(
+    cfg: BakeConfig, *, high: Mesh, low: LowPoly, baked: BakedMaps, stats: dict, stage: Stages, t_start: float
+) -> dict:
     """Write the asset folder ``cfg.out`` (maps, optional cone map, GLB, ``asset.json``).
 
     Parameters
@@ -150,16 +189,34 @@ def export(cfg: BakeConfig, *, high: Mesh, low: LowPoly, baked: BakedMaps, stats
         cone_info = None
         if cfg.cone:
             cone_info = write_cone(tmp, baked.images["depth"], cfg.resolution, files, stage)
-        parallax = {"height_scale_uv": (baked.h_max - baked.h_min) * baked.uv_per_unit,
-                    "uv_per_object_unit": baked.uv_per_unit, "depth_of_zero_height": baked.depth_zero}
+        parallax = {
+            "height_scale_uv": (baked.h_max - baked.h_min) * baked.uv_per_unit,
+            "uv_per_object_unit": baked.uv_per_unit,
+            "depth_of_zero_height": baked.depth_zero,
+        }
         glb_name = f"{name}.glb"
         with open(os.path.join(tmp, MAP_FILES["normal_depth"]), "rb") as f:
             normal_depth_png = f.read()  # embedded as written: no second encode
         path = os.path.join(tmp, glb_name)
-        write_glb(path, low.positions, low.normals, low.uvs, low.tangents, low.faces,
-                  images={"normal_depth": normal_depth_png}, material=_material(name, cfg, baked), name=name)
-        files["mesh"] = {"path": glb_name, "sha256": file_sha256(path), "bytes": os.path.getsize(path),
-                         "format": "glb", "vertices": int(len(low.positions)), "faces": int(len(low.faces))}
+        write_glb(
+            path,
+            low.positions,
+            low.normals,
+            low.uvs,
+            low.tangents,
+            low.faces,
+            images={"normal_depth": normal_depth_png},
+            material=_material(name, cfg, baked),
+            name=name,
+        )
+        files["mesh"] = {
+            "path": glb_name,
+            "sha256": file_sha256(path),
+            "bytes": os.path.getsize(path),
+            "format": "glb",
+            "vertices": int(len(low.positions)),
+            "faces": int(len(low.faces)),
+        }
         if cfg.reference:  # the high-poly for `parallax compare` (pipeline/bake/reference.py)
             from pipeline.bake.reference import write_reference
 

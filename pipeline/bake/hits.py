@@ -33,12 +33,26 @@ class HitStats:
     stray_info: dict
 
     def to_dict(self) -> dict:
-        return {"rejected_strays": self.rejected_strays, "fallback_closest": self.fallback_closest,
-                "fallback_refused": self.fallback_refused, "stray_test": self.stray_info}
+        return {
+            "rejected_strays": self.rejected_strays,
+            "fallback_closest": self.fallback_closest,
+            "fallback_refused": self.fallback_refused,
+            "stray_test": self.stray_info,
+        }
 
 
-def accept_hits(grid, low, high_positions: np.ndarray | None, high_faces: np.ndarray, high_normals: np.ndarray,
-                reach: float, reject: bool, fallback: str, normal_y: str, cage: np.ndarray | None = None) -> HitStats:
+def accept_hits(
+    grid,
+    low,
+    high_positions: np.ndarray | None,
+    high_faces: np.ndarray,
+    high_normals: np.ndarray,
+    reach: float,
+    reject: bool,
+    fallback: str,
+    normal_y: str,
+    cage: np.ndarray | None = None,
+) -> HitStats:
     """Reject stray hits and answer misses with the closest point, in place on ``grid``.
 
     Parameters

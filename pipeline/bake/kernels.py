@@ -73,8 +73,9 @@ def _warm_raster(module) -> None:
     """Load the raster kernel's cached code on one span."""
     one = np.ones(1, np.int64)
     f = np.zeros(1, np.float32)
-    module.fill_spans(one * 0, one * 0, one * 0, one, f, f, f, f, 0, 1, np.full(1, -1, np.int64),
-                      np.zeros((1, 3), np.float32))
+    module.fill_spans(
+        one * 0, one * 0, one * 0, one, f, f, f, f, 0, 1, np.full(1, -1, np.int64), np.zeros((1, 3), np.float32)
+    )
 
 
 def _load() -> None:

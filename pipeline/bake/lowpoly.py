@@ -11,8 +11,9 @@ from pipeline.errors import UserError
 DECIMATORS = ("pymeshlab", "fast")
 
 
-def decimate(positions: np.ndarray, faces: np.ndarray, target_faces: int, decimator: str = "pymeshlab"
-             ) -> tuple[np.ndarray, np.ndarray]:
+def decimate(
+    positions: np.ndarray, faces: np.ndarray, target_faces: int, decimator: str = "pymeshlab"
+) -> tuple[np.ndarray, np.ndarray]:
     """Decimate a triangle mesh to about ``target_faces`` faces.
 
     Both backends weld exactly coincident vertices first (so seams of split vertices are not
@@ -50,14 +51,24 @@ def _pymeshlab(positions, faces, target_faces):
     except ImportError as exc:  # pragma: no cover - required dependency
         raise UserError("pymeshlab is not installed: pip install pymeshlab") from exc
     ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(positions, dtype=np.float64),
-                               face_matrix=np.asarray(faces, dtype=np.int32)))
+    ms.add_mesh(
+        pymeshlab.Mesh(
+            vertex_matrix=np.asarray(positions, dtype=np.float64), face_matrix=np.asarray(faces, dtype=np.int32)
+        )
+    )
     ms.meshing_remove_duplicate_vertices()
     if len(faces) > target_faces:
         ms.meshing_decimation_quadric_edge_collapse(
-            targetfacenum=int(target_faces), preserveboundary=True, boundaryweight=1.0,
-            preservenormal=True, preservetopology=True, optimalplacement=True,
-            planarquadric=True, qualitythr=0.3, autoclean=True)
+            targetfacenum=int(target_faces),
+            preserveboundary=True,
+            boundaryweight=1.0,
+            preservenormal=True,
+            preservetopology=True,
+            optimalplacement=True,
+            planarquadric=True,
+            qualitythr=0.3,
+            autoclean=True,
+        )
     ms.meshing_remove_unreferenced_vertices()
     m = ms.current_mesh()
     return m.vertex_matrix().astype(np.float64), m.face_matrix().astype(np.int64)
@@ -72,8 +83,9 @@ def _fast(positions, faces, target_faces):
     faces = np.asarray(faces, dtype=np.int64)
     positions, faces = _weld_exact(positions, faces)
     if len(faces) > target_faces:
-        positions, faces = fast_simplification.simplify(positions, faces.astype(np.int32),
-                                                        target_count=int(target_faces), preserve_border=True)
+        positions, faces = fast_simplification.simplify(
+            positions, faces.astype(np.int32), target_count=int(target_faces), preserve_border=True
+        )
     faces = np.asarray(faces, dtype=np.int64)
     faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 2] != faces[:, 0])]
     used = np.zeros(len(positions), dtype=bool)

@@ -21,9 +21,24 @@ from pipeline.errors import UserError
 
 MAX_COORDINATE = 1e30  # object units: beyond this, products in areas and normals overflow float64
 
-_PLY_SIZES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2, "int16": 2,
-              "uint16": 2, "int": 4, "uint": 4, "int32": 4, "uint32": 4, "float": 4, "float32": 4,
-              "double": 8, "float64": 8}
+_PLY_SIZES = {
+    "char": 1,
+    "uchar": 1,
+    "int8": 1,
+    "uint8": 1,
+    "short": 2,
+    "ushort": 2,
+    "int16": 2,
+    "uint16": 2,
+    "int": 4,
+    "uint": 4,
+    "int32": 4,
+    "uint32": 4,
+    "float": 4,
+    "float32": 4,
+    "double": 8,
+    "float64": 8,
+}
 
 
 def check_mesh_file(path: str, ext: str, role: str) -> None:
@@ -47,8 +62,10 @@ def check_mesh_file(path: str, ext: str, role: str) -> None:
 
 
 def _too_big(role, what, count, needed, have):
-    return (f"{role} header declares {count} {what}, which need at least {needed} bytes, but the file has "
-            f"{have}: it is truncated or its header is wrong (re-export it)")
+    return (
+        f"{role} header declares {count} {what}, which need at least {needed} bytes, but the file has "
+        f"{have}: it is truncated or its header is wrong (re-export it)"
+    )
 
 
 def _check_ply(path, size, role):
@@ -58,8 +75,9 @@ def _check_ply(path, size, role):
         raise UserError(f"{role} is not a PLY file: it does not start with 'ply'", path)
     end = head.find(b"end_header")
     if end < 0:
-        raise UserError(f"{role} PLY header has no 'end_header' line in its first MB: the file is "
-                        "truncated or not a PLY", path)
+        raise UserError(
+            f"{role} PLY header has no 'end_header' line in its first MB: the file is truncated or not a PLY", path
+        )
     body = size - (head.index(b"\n", end) + 1 if b"\n" in head[end:] else len(head))
     try:
         lines = head[:end].decode("ascii").splitlines()
@@ -73,12 +91,16 @@ def _check_ply(path, size, role):
         if parts[0] == "format":
             fmt = parts[1] if len(parts) > 1 else ""
             if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
-                raise UserError(f"{role} PLY header line {number}: unknown format {fmt!r} (ascii, "
-                                "binary_little_endian or binary_big_endian)", path)
+                raise UserError(
+                    f"{role} PLY header line {number}: unknown format {fmt!r} (ascii, "
+                    "binary_little_endian or binary_big_endian)",
+                    path,
+                )
         elif parts[0] == "element":
             if len(parts) != 3 or not parts[2].isdigit():
-                raise UserError(f"{role} PLY header line {number}: 'element NAME COUNT' expected, got "
-                                f"{line.strip()[:60]!r}", path)
+                raise UserError(
+                    f"{role} PLY header line {number}: 'element NAME COUNT' expected, got {line.strip()[:60]!r}", path
+                )
             elements.append([parts[1], int(parts[2]), 0, 0])  # name, count, min bytes, properties
         elif parts[0] == "property" and elements:
             if len(parts) >= 5 and parts[1] == "list":
@@ -113,14 +135,20 @@ def _check_stl(path, size, role):
         _check_ascii_stl(path, size, role)
         return
     if len(head) < 84:
-        raise UserError(f"{role} is not an STL file: {size} bytes is shorter than a binary STL header (84) "
-                        "and it does not start with 'solid'", path)
+        raise UserError(
+            f"{role} is not an STL file: {size} bytes is shorter than a binary STL header (84) "
+            "and it does not start with 'solid'",
+            path,
+        )
     if size < binary_size:
         raise UserError(_too_big(role, "triangles", count, binary_size, size), path)
     if size - binary_size < 50:  # a few bytes of padding after the last triangle: harmless
         return
-    raise UserError(f"{role} binary STL header declares {count} triangles ({binary_size} bytes) but the file "
-                    f"has {size} bytes: extra data after the triangles; re-export it", path)
+    raise UserError(
+        f"{role} binary STL header declares {count} triangles ({binary_size} bytes) but the file "
+        f"has {size} bytes: extra data after the triangles; re-export it",
+        path,
+    )
 
 
 def _check_ascii_stl(path, size, role):
@@ -129,16 +157,20 @@ def _check_ascii_stl(path, size, role):
     with open(path, "rb") as f:
         text = f.read()
     if b"\0" in text:
-        raise UserError(f"{role} starts with 'solid' but holds binary data, and its size does not match a "
-                        "binary STL's triangle count: it is truncated or damaged", path)
+        raise UserError(
+            f"{role} starts with 'solid' but holds binary data, and its size does not match a "
+            "binary STL's triangle count: it is truncated or damaged",
+            path,
+        )
     facets = len(re.findall(rb"^\s*facet\b", text, re.MULTILINE))
     vertices = len(re.findall(rb"^\s*vertex\b", text, re.MULTILINE))
     if not text.rstrip().split(b"\n")[-1].strip().lower().startswith(b"endsolid"):
-        raise UserError(f"{role} ASCII STL does not end with 'endsolid': it is truncated "
-                        f"({facets} facets read)", path)
+        raise UserError(f"{role} ASCII STL does not end with 'endsolid': it is truncated ({facets} facets read)", path)
     if vertices != 3 * facets:
-        raise UserError(f"{role} ASCII STL has {facets} facets but {vertices} 'vertex' lines (3 per facet "
-                        "expected): it is damaged", path)
+        raise UserError(
+            f"{role} ASCII STL has {facets} facets but {vertices} 'vertex' lines (3 per facet expected): it is damaged",
+            path,
+        )
 
 
 def _check_off(path, size, role):
@@ -171,9 +203,12 @@ def diagnose_obj(path: str, role: str) -> None:
     """
     with open(path, "rb") as f:
         data = f.read()
-    if b"\0" in data[:1 << 16]:
-        raise UserError(f"{role} is not a text OBJ file (it holds binary data): give an OBJ, or name the "
-                        "file by its real format (.ply, .stl, .glb)", path)
+    if b"\0" in data[: 1 << 16]:
+        raise UserError(
+            f"{role} is not a text OBJ file (it holds binary data): give an OBJ, or name the "
+            "file by its real format (.ply, .stl, .glb)",
+            path,
+        )
     text = data.decode("utf-8", errors="replace").replace("\\\r\n", " ").replace("\\\n", " ")  # continuations
     lines = text.splitlines()
     totals = {"v": 0, "vt": 0, "vn": 0}
@@ -184,8 +219,11 @@ def diagnose_obj(path: str, role: str) -> None:
     seen = {"v": 0, "vt": 0, "vn": 0}
     faces = 0
     truncated = not data.endswith((b"\n", b"\r"))
-    kinds = (("v", "vertex", "vertices"), ("vt", "texture coordinate", "texture coordinates"),
-             ("vn", "normal", "normals"))
+    kinds = (
+        ("v", "vertex", "vertices"),
+        ("vt", "texture coordinate", "texture coordinates"),
+        ("vn", "normal", "normals"),
+    )
     for number, line in enumerate(lines, 1):
         parts = line.split()
         if not parts:
@@ -197,27 +235,33 @@ def diagnose_obj(path: str, role: str) -> None:
             seen[key] += 1
             need = {"v": 3, "vt": 1, "vn": 3}[key]
             try:
-                values = [float(x) for x in parts[1:need + 1]]
+                values = [float(x) for x in parts[1 : need + 1]]
             except ValueError:
-                raise UserError(f"line {number}: {key} values are not numbers: {line.strip()[:60]!r}{cut}",
-                                path) from None
+                raise UserError(
+                    f"line {number}: {key} values are not numbers: {line.strip()[:60]!r}{cut}", path
+                ) from None
             if len(values) < need:
                 raise UserError(f"line {number}: '{key}' has {len(values)} values, needs {need}{cut}", path)
             if key == "v" and max(abs(x) for x in values) > MAX_COORDINATE:
-                raise UserError(f"line {number}: vertex {seen['v']} has a coordinate beyond "
-                                f"+-{MAX_COORDINATE:g}: scale the mesh to sensible units", path)
+                raise UserError(
+                    f"line {number}: vertex {seen['v']} has a coordinate beyond "
+                    f"+-{MAX_COORDINATE:g}: scale the mesh to sensible units",
+                    path,
+                )
         elif key == "f":
             faces += 1
             refs = parts[1:]
             if len(refs) < 3:
-                raise UserError(f"face {faces} (line {number}) has {len(refs)} vertices, needs at least 3{cut}",
-                                path)
+                raise UserError(f"face {faces} (line {number}) has {len(refs)} vertices, needs at least 3{cut}", path)
             layout = None
             for ref in refs:
                 fields = ref.split("/")
                 if len(fields) > 3 or (layout is not None and len(fields) != layout):
-                    raise UserError(f"face {faces} (line {number}): vertex reference {ref!r} does not match the "
-                                    f"others' v/vt/vn layout{cut}", path)
+                    raise UserError(
+                        f"face {faces} (line {number}): vertex reference {ref!r} does not match the "
+                        f"others' v/vt/vn layout{cut}",
+                        path,
+                    )
                 layout = len(fields)
                 for field, (kind, word, plural) in zip(fields, kinds):
                     if field == "" and kind != "v":
@@ -225,13 +269,20 @@ def diagnose_obj(path: str, role: str) -> None:
                     try:
                         index = int(field)
                     except ValueError:
-                        raise UserError(f"face {faces} (line {number}): bad {word} reference {ref!r}{cut}",
-                                        path) from None
+                        raise UserError(
+                            f"face {faces} (line {number}): bad {word} reference {ref!r}{cut}", path
+                        ) from None
                     if index == 0:
-                        raise UserError(f"face {faces} (line {number}) uses {word} index 0: OBJ indices start "
-                                        "at 1 (or count back from -1)", path)
+                        raise UserError(
+                            f"face {faces} (line {number}) uses {word} index 0: OBJ indices start "
+                            "at 1 (or count back from -1)",
+                            path,
+                        )
                     if index > totals[kind] or -index > seen[kind]:
                         have = totals[kind] if index > 0 else seen[kind]
                         where = "" if index > 0 else " before this line"
-                        raise UserError(f"face {faces} (line {number}) references {word} {index} but the file "
-                                        f"has {have} {plural}{where}", path)
+                        raise UserError(
+                            f"face {faces} (line {number}) references {word} {index} but the file "
+                            f"has {have} {plural}{where}",
+                            path,
+                        )

@@ -72,9 +72,15 @@ class Mesh:
         return self.positions[self.faces]
 
     def summary(self) -> dict:
-        return {"path": self.path, "sha256": self.sha256, "vertices": int(len(self.positions)),
-                "faces": int(len(self.faces)), "has_normals": self.normals is not None,
-                "has_uvs": self.uvs is not None, **self.info}
+        return {
+            "path": self.path,
+            "sha256": self.sha256,
+            "vertices": int(len(self.positions)),
+            "faces": int(len(self.faces)),
+            "has_normals": self.normals is not None,
+            "has_uvs": self.uvs is not None,
+            **self.info,
+        }
 
 
 def _trimesh():
@@ -91,15 +97,20 @@ def _load_trimesh(path, role="mesh"):
     except MemoryError:
         raise UserError(f"{role} is too large to read into memory ({os.path.getsize(path)} bytes)", path) from None
     except IndexError as exc:  # a face naming a vertex the file lacks
-        raise UserError(f"{role} has a face that references a vertex the file does not have ({exc}); "
-                        "re-export the mesh", path) from exc
+        raise UserError(
+            f"{role} has a face that references a vertex the file does not have ({exc}); re-export the mesh", path
+        ) from exc
     except Exception as exc:  # trimesh raises many types for bad files
         text = str(exc).strip() or "no details"
         if "bad_alloc" in text:
-            raise UserError(f"{role} declares more data than fits in memory: the file is damaged or its header "
-                            "is wrong", path) from exc
-        raise UserError(f"cannot read {role}: the file is malformed ({type(exc).__name__}: {text[:200]}); "
-                        "re-export it or convert it to PLY or GLB", path) from exc
+            raise UserError(
+                f"{role} declares more data than fits in memory: the file is damaged or its header is wrong", path
+            ) from exc
+        raise UserError(
+            f"cannot read {role}: the file is malformed ({type(exc).__name__}: {text[:200]}); "
+            "re-export it or convert it to PLY or GLB",
+            path,
+        ) from exc
     if isinstance(loaded, trimesh.Scene):
         if not loaded.geometry:
             raise UserError("the scene holds no geometry (empty mesh)", path)
@@ -120,8 +131,9 @@ def _load_ply_strips(path):
     except Exception as exc:
         text = str(exc)
         if "bad_alloc" in text:
-            raise UserError("the PLY declares more data than fits in memory: the file is damaged or its header "
-                            "is wrong", path) from exc
+            raise UserError(
+                "the PLY declares more data than fits in memory: the file is damaged or its header is wrong", path
+            ) from exc
         raise UserError(f"cannot read PLY ({text[:200]})", path) from exc
     m = ms.current_mesh()
     return m.vertex_matrix().astype(np.float64), m.face_matrix().astype(np.int64)
@@ -207,7 +219,7 @@ def _read_obj(path):
     # a vertex per distinct (v, vt, vn) corner, numbered in (v, vt, vn) order
     keys = [refs[k].reshape(-1) for k in ("v", "t", "n") if k in refs]
     sizes = [len(tables[k]) for k in ("v", "t", "n") if k in refs]
-    if float(np.prod(sizes, dtype=np.float64)) < 2.0 ** 62:
+    if float(np.prod(sizes, dtype=np.float64)) < 2.0**62:
         combined = np.zeros(3 * m, dtype=np.int64)
         for key, size in zip(keys, sizes):
             combined = combined * size + key
@@ -218,8 +230,12 @@ def _read_obj(path):
     faces = inverse.reshape(m, 3)
     names = [k for k in ("v", "t", "n") if k in refs]
     pick = dict(zip(names, corners.T))
-    return (positions[pick["v"]], faces, normal_table[pick["n"]] if "n" in pick else None,
-            uv_table[pick["t"]] if "t" in pick else None)
+    return (
+        positions[pick["v"]],
+        faces,
+        normal_table[pick["n"]] if "n" in pick else None,
+        uv_table[pick["t"]] if "t" in pick else None,
+    )
 
 
 _PLY_FLOAT = {"float": "<f4", "float32": "<f4", "double": "<f8", "float64": "<f8"}
@@ -254,11 +270,19 @@ def _read_ply(path):
             if [e[0] for e in elements] != ["vertex", "face"]:
                 return None
             (_, nv, vprops), (_, nf, fprops) = elements
-            if [p[-1] for p in vprops] != ["x", "y", "z"] or len({p[0] for p in vprops}) != 1 \
-                    or vprops[0][0] not in _PLY_FLOAT:
+            if (
+                [p[-1] for p in vprops] != ["x", "y", "z"]
+                or len({p[0] for p in vprops}) != 1
+                or vprops[0][0] not in _PLY_FLOAT
+            ):
                 return None
-            if len(fprops) != 1 or fprops[0][0] != "list" or fprops[0][-1] not in ("vertex_indices", "vertex_index") \
-                    or fprops[0][1] not in _PLY_COUNT or fprops[0][2] not in _PLY_INDEX:
+            if (
+                len(fprops) != 1
+                or fprops[0][0] != "list"
+                or fprops[0][-1] not in ("vertex_indices", "vertex_index")
+                or fprops[0][1] not in _PLY_COUNT
+                or fprops[0][2] not in _PLY_INDEX
+            ):
                 return None
             vdt = np.dtype(_PLY_FLOAT[vprops[0][0]])
             fdt = np.dtype([("n", _PLY_COUNT[fprops[0][1]]), ("i", _PLY_INDEX[fprops[0][2]], (3,))])
@@ -302,8 +326,9 @@ def load_mesh(path: str | os.PathLike, *, role: str = "mesh") -> Mesh:
         raise UserError(f"{role} file is not a readable file", path)
     ext = os.path.splitext(path)[1].lower()
     if ext not in SUPPORTED:
-        raise UserError(f"unsupported {role} format {ext or '(no extension)'!r}: use one of "
-                        + ", ".join(SUPPORTED), path)
+        raise UserError(
+            f"unsupported {role} format {ext or '(no extension)'!r}: use one of " + ", ".join(SUPPORTED), path
+        )
     if os.path.getsize(path) == 0:
         raise UserError(f"{role} file is empty", path)
 
@@ -372,17 +397,24 @@ def _validated(positions, faces, normals, uvs, path, role):
         raise UserError(f"{role} is empty: {len(positions)} vertices, {len(faces)} faces{hint}", path)
     if not np.isfinite(positions).all():
         bad = np.flatnonzero(~np.isfinite(positions).all(axis=1))
-        raise UserError(f"{role} has {len(bad)} vertices with NaN or Inf coordinates (the first: vertex "
-                        f"{bad[0] + 1})", path)
+        raise UserError(
+            f"{role} has {len(bad)} vertices with NaN or Inf coordinates (the first: vertex {bad[0] + 1})", path
+        )
     big = np.abs(positions).max(axis=1) > MAX_COORDINATE
     if big.any():
         first = int(np.flatnonzero(big)[0])
-        raise UserError(f"{role} vertex {first + 1} has a coordinate beyond +-{MAX_COORDINATE:g} "
-                        f"({np.abs(positions[first]).max():g}): scale the mesh to sensible units", path)
+        raise UserError(
+            f"{role} vertex {first + 1} has a coordinate beyond +-{MAX_COORDINATE:g} "
+            f"({np.abs(positions[first]).max():g}): scale the mesh to sensible units",
+            path,
+        )
     if faces.min() < 0 or faces.max() >= len(positions):
         bad = int(np.flatnonzero((faces < 0).any(axis=1) | (faces >= len(positions)).any(axis=1))[0])
-        raise UserError(f"{role} face {bad + 1} references vertex {int(faces[bad].max()) + 1} but the mesh has "
-                        f"{len(positions)} vertices", path)
+        raise UserError(
+            f"{role} face {bad + 1} references vertex {int(faces[bad].max()) + 1} but the mesh has "
+            f"{len(positions)} vertices",
+            path,
+        )
     if uvs is not None and not np.isfinite(uvs).all():
         uvs = None
     if normals is not None:
@@ -401,7 +433,8 @@ def _validated(positions, faces, normals, uvs, path, role):
     info = {"degenerate_faces_dropped": int((~good).sum())}
     if not good.all():
         faces, cross = faces[good], cross[good]
-    mesh = Mesh(positions=positions, faces=faces, normals=normals, uvs=uvs, path=path,
-                sha256=file_sha256(path), info=info)
+    mesh = Mesh(
+        positions=positions, faces=faces, normals=normals, uvs=uvs, path=path, sha256=file_sha256(path), info=info
+    )
     mesh.__dict__["face_cross"] = cross  # computed here anyway: the cached property's value
     return mesh

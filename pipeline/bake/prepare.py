@@ -63,8 +63,13 @@ def prepare_low(cfg: BakeConfig, high: Mesh, stage: Stages, log: Callable[[str],
         if cfg.low:
             low = load_mesh(cfg.low, role="low-poly")
             positions, faces, normals, uvs = low.positions, low.faces, low.normals, low.uvs
-            info.update(path=low.path, sha256=low.sha256, source="file",
-                        vertices_in=int(len(positions)), faces_in=int(len(faces)))
+            info.update(
+                path=low.path,
+                sha256=low.sha256,
+                source="file",
+                vertices_in=int(len(positions)),
+                faces_in=int(len(faces)),
+            )
             log(f"low-poly  {low.path}: {len(positions)} vertices, {len(faces)} faces")
     if not cfg.low:
         with stage("lowpoly"):
@@ -72,8 +77,9 @@ def prepare_low(cfg: BakeConfig, high: Mesh, stage: Stages, log: Callable[[str],
 
             positions, faces = decimate(high.positions, high.faces, cfg.target_faces, cfg.decimator)
             normals = uvs = None
-            info.update(path=None, sha256=None, source="decimated", target_faces=cfg.target_faces,
-                        decimator=cfg.decimator)
+            info.update(
+                path=None, sha256=None, source="decimated", target_faces=cfg.target_faces, decimator=cfg.decimator
+            )
             log(f"low-poly  decimated to {len(faces)} faces")
 
     if cfg.low_normals == "file" and normals is None:
@@ -91,12 +97,15 @@ def prepare_low(cfg: BakeConfig, high: Mesh, stage: Stages, log: Callable[[str],
         if cfg.unwrap == "keep" and not ok:
             raise UserError(f"--unwrap keep: {why}", cfg.low)
         if cfg.unwrap == "force" or not ok:
-            vmap, faces, uvs, ustats = unwrap(positions, faces, normals, cfg.resolution,
-                                              max_chart_area=cfg.max_chart_area, quality=cfg.uv_quality)
+            vmap, faces, uvs, ustats = unwrap(
+                positions, faces, normals, cfg.resolution, max_chart_area=cfg.max_chart_area, quality=cfg.uv_quality
+            )
             positions, normals, source = positions[vmap], normals[vmap], source[vmap]
             info.update(uv_source="xatlas", uv_note=why if cfg.unwrap != "force" else "forced", **ustats)
-            log(f"unwrap    xatlas: {ustats['charts']} charts, utilisation {ustats['atlas_utilization']:.1%}, "
-                f"covered texels {ustats['covered_fraction']:.1%} ({ustats['unwrap_s']:.2f} s)")
+            log(
+                f"unwrap    xatlas: {ustats['charts']} charts, utilisation {ustats['atlas_utilization']:.1%}, "
+                f"covered texels {ustats['covered_fraction']:.1%} ({ustats['unwrap_s']:.2f} s)"
+            )
         else:
             info.update(uv_source="file", charts=None, atlas_utilization=None)
     # charts and utilisation are measured on the atlas itself for every UV source
@@ -104,11 +113,20 @@ def prepare_low(cfg: BakeConfig, high: Mesh, stage: Stages, log: Callable[[str],
         from pipeline.geometry.tangents import generate_tangents
 
         tm = generate_tangents(positions, normals, uvs, faces)
-    info.update(vertices=int(len(tm.positions)), faces=int(len(tm.faces)),
-                _source_index=source[np.asarray(tm.source_index)], _input_vertices=n_input)
-    return LowPoly(np.asarray(tm.positions, np.float64), np.asarray(tm.normals, np.float64),
-                   np.asarray(tm.uvs, np.float64), np.asarray(tm.tangents, np.float32),
-                   np.asarray(tm.faces, np.int64), info)
+    info.update(
+        vertices=int(len(tm.positions)),
+        faces=int(len(tm.faces)),
+        _source_index=source[np.asarray(tm.source_index)],
+        _input_vertices=n_input,
+    )
+    return LowPoly(
+        np.asarray(tm.positions, np.float64),
+        np.asarray(tm.normals, np.float64),
+        np.asarray(tm.uvs, np.float64),
+        np.asarray(tm.tangents, np.float32),
+        np.asarray(tm.faces, np.int64),
+        info,
+    )
 
 
 def load_cage(cfg: BakeConfig, low: LowPoly, stage: Stages) -> np.ndarray | None:
@@ -123,9 +141,11 @@ def load_cage(cfg: BakeConfig, low: LowPoly, stage: Stages) -> np.ndarray | None
         cage_mesh = load_mesh(cfg.cage, role="cage")
     n_in = low.info["_input_vertices"]
     if len(cage_mesh.positions) != n_in:
-        raise UserError(f"the cage has {len(cage_mesh.positions)} vertices but the low-poly has {n_in}: "
-                        "a cage must be the low-poly with its vertices moved (same vertices, same order)",
-                        cfg.cage)
+        raise UserError(
+            f"the cage has {len(cage_mesh.positions)} vertices but the low-poly has {n_in}: "
+            "a cage must be the low-poly with its vertices moved (same vertices, same order)",
+            cfg.cage,
+        )
     cage = cage_mesh.positions[low.info["_source_index"]].astype(np.float64)
     if np.allclose(cage, low.positions):
         raise UserError("the cage coincides with the low-poly: push its vertices outwards", cfg.cage)
@@ -134,8 +154,9 @@ def load_cage(cfg: BakeConfig, low: LowPoly, stage: Stages) -> np.ndarray | None
 
 def high_normals(high: Mesh) -> np.ndarray:
     """The high-poly's vertex normals, (n, 3) float32 unit: the file's, else area-weighted smooth."""
-    normals = (high.normals if high.normals is not None
-               else smooth_normals(high.positions, high.faces, cross=high.face_cross))
+    normals = (
+        high.normals if high.normals is not None else smooth_normals(high.positions, high.faces, cross=high.face_cross)
+    )
     return np.ascontiguousarray(normals, dtype=np.float32)
 
 

@@ -86,8 +86,14 @@ class RayScene:
         None: 'direct' when the Embree library passes its check, else 'embreex'.
     """
 
-    def __init__(self, positions: np.ndarray, faces: np.ndarray, threads: int | None = None, batch: int = BATCH,
-                 backend: str | None = None) -> None:
+    def __init__(
+        self,
+        positions: np.ndarray,
+        faces: np.ndarray,
+        threads: int | None = None,
+        batch: int = BATCH,
+        backend: str | None = None,
+    ) -> None:
         self.threads = threads or available_cpus()
         self.batch = int(batch)
         self.n_faces = len(faces)
@@ -99,9 +105,14 @@ class RayScene:
         self._impl = _DirectScene(lib, positions, faces) if lib is not None else _EmbreexScene(positions, faces)
         self.backend = "direct" if lib is not None else "embreex"
 
-    def intersect(self, origins: np.ndarray, directions: np.ndarray, tfar: np.ndarray | float,
-                  groups: np.ndarray | None = None, threads: int | None = None
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def intersect(
+        self,
+        origins: np.ndarray,
+        directions: np.ndarray,
+        tfar: np.ndarray | float,
+        groups: np.ndarray | None = None,
+        threads: int | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Nearest hit of each ray with ``0 <= t <= tfar``.
 
         Parameters
@@ -163,8 +174,21 @@ class RayScene:
 
         def run(s):
             packet = _aligned(_PACKET_BYTES).view(np.float32).reshape(_ROWS, 16)
-            kernel.trace_slots(impl.lib.intersect16_address, impl._valid.ctypes.data, impl.scene, packet,
-                               o, d, tf, slots, s, min(n, s + step), t, prim, uv)
+            kernel.trace_slots(
+                impl.lib.intersect16_address,
+                impl._valid.ctypes.data,
+                impl.scene,
+                packet,
+                o,
+                d,
+                tf,
+                slots,
+                s,
+                min(n, s + step),
+                t,
+                prim,
+                uv,
+            )
 
         starts = range(0, n, step)
         if threads > 1 and n > step:
@@ -237,10 +261,11 @@ def packet_lanes(groups: np.ndarray | None, k: int) -> np.ndarray:
 
 # ------------------------------------------------------------------------------------- direct
 
+
 def _aligned(nbytes, align=64):
     raw = np.empty(nbytes + align, dtype=np.uint8)
     off = (-raw.ctypes.data) % align
-    return raw[off:off + nbytes]
+    return raw[off : off + nbytes]
 
 
 class _DirectScene:
@@ -265,29 +290,30 @@ class _DirectScene:
         buf = _aligned(npk * _PACKET_BYTES).view(np.float32).reshape(npk, _ROWS, 16)
         ints = buf.view(np.uint32)
         rows = buf.transpose(1, 0, 2)  # (row, packet, lane) views
-        rows[_ORG_X:_ORG_Z + 1, :full] = o[:, :16 * full].reshape(3, full, 16)
-        rows[_DIR_X:_DIR_Z + 1, :full] = d[:, :16 * full].reshape(3, full, 16)
-        rows[_TFAR, :full] = tfar[:16 * full].reshape(full, 16)
+        rows[_ORG_X : _ORG_Z + 1, :full] = o[:, : 16 * full].reshape(3, full, 16)
+        rows[_DIR_X : _DIR_Z + 1, :full] = d[:, : 16 * full].reshape(3, full, 16)
+        rows[_TFAR, :full] = tfar[: 16 * full].reshape(full, 16)
         if full < npk:  # a partial last packet: its empty lanes trace tfar -1 < tnear, hitting nothing
             rest = k - 16 * full
-            rows[_ORG_X:_ORG_Z + 1, full] = 0.0
-            rows[_DIR_X:_DIR_Z + 1, full] = np.array([[0.0], [0.0], [1.0]], np.float32)
+            rows[_ORG_X : _ORG_Z + 1, full] = 0.0
+            rows[_DIR_X : _DIR_Z + 1, full] = np.array([[0.0], [0.0], [1.0]], np.float32)
             rows[_TFAR, full] = -1.0
-            rows[_ORG_X:_ORG_Z + 1, full, :rest] = o[:, 16 * full:]
-            rows[_DIR_X:_DIR_Z + 1, full, :rest] = d[:, 16 * full:]
-            rows[_TFAR, full, :rest] = tfar[16 * full:]
+            rows[_ORG_X : _ORG_Z + 1, full, :rest] = o[:, 16 * full :]
+            rows[_DIR_X : _DIR_Z + 1, full, :rest] = d[:, 16 * full :]
+            rows[_TFAR, full, :rest] = tfar[16 * full :]
         rows[_TNEAR] = 0.0
         rows[_TIME] = 0.0
         ints[:, _MASK, :] = _INVALID
-        ints[:, _ID:_FLAGS + 1, :] = 0
+        ints[:, _ID : _FLAGS + 1, :] = 0
         ints[:, _GEOM, :] = _INVALID
         ints[:, _INST, :] = _INVALID
         # one ctypes call per packet; map() over prebuilt pointer objects keeps the Python cost per
         # call at ~0.3 us (about the 16 rays' traversal), under the GIL
         base = buf.ctypes.data
         packets = map(ctypes.c_void_p, range(base, base + npk * _PACKET_BYTES, _PACKET_BYTES))
-        for _ in map(self.lib.intersect16, repeat(self._valid_ptr, npk), repeat(self.scene_ptr, npk),
-                     packets, repeat(None, npk)):
+        for _ in map(
+            self.lib.intersect16, repeat(self._valid_ptr, npk), repeat(self.scene_ptr, npk), packets, repeat(None, npk)
+        ):
             pass
         t_out[:] = rows[_TFAR].reshape(-1)[:k]
         prim_out[:] = ints[:, _PRIM, :].reshape(-1)[:k]
@@ -308,10 +334,12 @@ def _build_scene(lib, vertices, n_vertices, faces):
     lib.rtcSetSceneFlags(scene, _RTC_SCENE_FLAG_ROBUST)
     lib.rtcSetSceneBuildQuality(scene, _RTC_BUILD_QUALITY_MEDIUM)
     geom = lib.rtcNewGeometry(lib.device, _RTC_GEOMETRY_TYPE_TRIANGLE)
-    lib.rtcSetSharedGeometryBuffer(geom, _RTC_BUFFER_TYPE_VERTEX, 0, _RTC_FORMAT_FLOAT3,
-                                   vertices.ctypes.data, 0, 12, n_vertices)
-    lib.rtcSetSharedGeometryBuffer(geom, _RTC_BUFFER_TYPE_INDEX, 0, _RTC_FORMAT_UINT3,
-                                   faces.ctypes.data, 0, 12, len(faces))
+    lib.rtcSetSharedGeometryBuffer(
+        geom, _RTC_BUFFER_TYPE_VERTEX, 0, _RTC_FORMAT_FLOAT3, vertices.ctypes.data, 0, 12, n_vertices
+    )
+    lib.rtcSetSharedGeometryBuffer(
+        geom, _RTC_BUFFER_TYPE_INDEX, 0, _RTC_FORMAT_UINT3, faces.ctypes.data, 0, 12, len(faces)
+    )
     lib.rtcCommitGeometry(geom)
     lib.rtcAttachGeometry(scene, geom)
     lib.rtcReleaseGeometry(geom)
@@ -327,8 +355,12 @@ def _library_candidates():
     pkg = os.path.dirname(os.path.abspath(embreex.__file__))
     site = os.path.dirname(pkg)
     found = []
-    for pattern in (os.path.join(site, "embreex.libs", "libembree4*"), os.path.join(pkg, ".dylibs", "libembree4*"),
-                    os.path.join(site, "embreex.libs", "embree4*.dll"), os.path.join(pkg, "embree4*.dll")):
+    for pattern in (
+        os.path.join(site, "embreex.libs", "libembree4*"),
+        os.path.join(pkg, ".dylibs", "libembree4*"),
+        os.path.join(site, "embreex.libs", "embree4*.dll"),
+        os.path.join(pkg, "embree4*.dll"),
+    ):
         found += sorted(glob.glob(pattern))
     return found
 
@@ -386,9 +418,13 @@ def _self_test(lib):
     _, _, x, (t, prim, uv) = _test_scene(lib)
     inside = x + 0.2 <= 1.0
     inside[3] = False
-    ok = (np.array_equal(prim >= 0, inside) and np.allclose(t[inside], 4.0, atol=1e-5)
-          and np.allclose(uv[0, inside], x[inside], atol=1e-5) and np.allclose(uv[1, inside], 0.2, atol=1e-5)
-          and (prim[inside] == 0).all())
+    ok = (
+        np.array_equal(prim >= 0, inside)
+        and np.allclose(t[inside], 4.0, atol=1e-5)
+        and np.allclose(uv[0, inside], x[inside], atol=1e-5)
+        and np.allclose(uv[1, inside], 0.2, atol=1e-5)
+        and (prim[inside] == 0).all()
+    )
     return ok
 
 
@@ -400,11 +436,29 @@ def _self_test_kernel(lib, kernel):
     slots[:k] = np.arange(k)
     t2, prim2, uv2 = np.empty(k, np.float32), np.empty(k, np.int64), np.empty((2, k), np.float32)
     packet = _aligned(_PACKET_BYTES).view(np.float32).reshape(_ROWS, 16)
-    kernel.trace_slots(scene.lib.intersect16_address, scene._valid.ctypes.data, scene.scene, packet,
-                       o, d, tfar, slots, 0, len(slots), t2, prim2, uv2)
+    kernel.trace_slots(
+        scene.lib.intersect16_address,
+        scene._valid.ctypes.data,
+        scene.scene,
+        packet,
+        o,
+        d,
+        tfar,
+        slots,
+        0,
+        len(slots),
+        t2,
+        prim2,
+        uv2,
+    )
     hit = prim >= 0
-    return bool(hit.any() and np.array_equal(prim2, np.where(hit, prim, -1)) and np.array_equal(t2[hit], t[hit])
-                and np.isinf(t2[~hit]).all() and np.array_equal(uv2[:, hit], uv[:, hit]))
+    return bool(
+        hit.any()
+        and np.array_equal(prim2, np.where(hit, prim, -1))
+        and np.array_equal(t2[hit], t[hit])
+        and np.isinf(t2[~hit]).all()
+        and np.array_equal(uv2[:, hit], uv[:, hit])
+    )
 
 
 def load_kernel():
@@ -459,6 +513,7 @@ def _direct_library():
 
 # ------------------------------------------------------------------------------------ embreex
 
+
 class _EmbreexScene:
     def __init__(self, positions, faces):
         try:
@@ -467,8 +522,9 @@ class _EmbreexScene:
         except ImportError as exc:  # pragma: no cover - required dependency
             raise UserError("embreex (Embree) is not installed: pip install embreex") from exc
         self._scene = rtcore_scene.EmbreeScene(robust=True)
-        self._mesh = TriangleMesh(self._scene, np.ascontiguousarray(positions, dtype=np.float32),
-                                  np.ascontiguousarray(faces, dtype=np.int32))
+        self._mesh = TriangleMesh(
+            self._scene, np.ascontiguousarray(positions, dtype=np.float32), np.ascontiguousarray(faces, dtype=np.int32)
+        )
 
     def trace(self, o, d, tfar, t_out, prim_out, uv_out):
         dists = np.array(tfar, dtype=np.float32)  # run() writes hit distances into it

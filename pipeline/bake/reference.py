@@ -47,6 +47,13 @@ def write_reference(folder: str, positions: np.ndarray, faces: np.ndarray, max_f
         pos, fac = np.asarray(positions, np.float64), np.asarray(faces, np.int64)
     path = os.path.join(folder, REFERENCE_FILE)
     write_glb(path, pos, smooth_normals(pos, fac), None, None, fac, name="reference")
-    return {"path": REFERENCE_FILE, "sha256": file_sha256(path), "bytes": os.path.getsize(path), "format": "glb",
-            "vertices": int(len(pos)), "faces": int(len(fac)), "source_faces": int(len(faces)),
-            "decimated": bool(decimated)}
+    return {
+        "path": REFERENCE_FILE,
+        "sha256": file_sha256(path),
+        "bytes": os.path.getsize(path),
+        "format": "glb",
+        "vertices": int(len(pos)),
+        "faces": int(len(fac)),
+        "source_faces": int(len(faces)),
+        "decimated": bool(decimated),
+    }

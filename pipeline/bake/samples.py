@@ -12,10 +12,10 @@ import numpy as np
 
 from pipeline.asset.files import atomic_open, atomic_write
 
-BRICK_W, BRICK_H = 0.25, 0.125     # brick pitch (object units): 8 columns x 16 courses
-MORTAR = 0.012                     # half-width of the mortar joint
-GROOVE = 0.035                     # mortar depth below the brick faces
-BEVEL = 0.02                       # width of the rounded brick edge
+BRICK_W, BRICK_H = 0.25, 0.125  # brick pitch (object units): 8 columns x 16 courses
+MORTAR = 0.012  # half-width of the mortar joint
+GROOVE = 0.035  # mortar depth below the brick faces
+BEVEL = 0.02  # width of the rounded brick edge
 
 
 def brick_wall_height(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -81,9 +81,11 @@ def plane_obj_text() -> str:
 
 def write_ply(path: str, positions: np.ndarray, faces: np.ndarray) -> str:
     """Binary little-endian PLY (float32 xyz, uint8 count + int32 indices), deterministic, atomic."""
-    header = ("ply\nformat binary_little_endian 1.0\ncomment parallax sample asset\n"
-              f"element vertex {len(positions)}\nproperty float x\nproperty float y\nproperty float z\n"
-              f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n")
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment parallax sample asset\n"
+        f"element vertex {len(positions)}\nproperty float x\nproperty float y\nproperty float z\n"
+        f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n"
+    )
     rec = np.zeros(len(faces), dtype=[("n", "u1"), ("i", "<i4", (3,))])
     rec["n"] = 3
     rec["i"] = faces

@@ -31,16 +31,26 @@ class SampleShader:
     sample row), so results do not depend on how samples are grouped into tiles.
     """
 
-    def __init__(self, low: "LowPoly", cage: np.ndarray | None, high_faces: np.ndarray, high_normals: np.ndarray,
-                 scene: RayScene, front: float, back: float, high_face_normals: np.ndarray | None = None,
-                 orientation: float = 1.0) -> None:
+    def __init__(
+        self,
+        low: "LowPoly",
+        cage: np.ndarray | None,
+        high_faces: np.ndarray,
+        high_normals: np.ndarray,
+        scene: RayScene,
+        front: float,
+        back: float,
+        high_face_normals: np.ndarray | None = None,
+        orientation: float = 1.0,
+    ) -> None:
         # per face and attribute row (position, normal, tangent xyz, cage): the value at corner 0
         # and the edge differences, so a sample's value is v0 + b1 (v1 - v0) + b2 (v2 - v0)
         cols = [low.positions, low.normals, low.tangents[:, :3]] + ([cage] if cage is not None else [])
         corner = np.concatenate(cols, axis=1).astype(np.float64)[low.faces]  # (m, 3, k)
-        self.coef = np.ascontiguousarray(np.stack([corner[:, 0], corner[:, 1] - corner[:, 0],
-                                                   corner[:, 2] - corner[:, 0]]).transpose(0, 2, 1),
-                                         dtype=np.float32)  # (3, k, m)
+        self.coef = np.ascontiguousarray(
+            np.stack([corner[:, 0], corner[:, 1] - corner[:, 0], corner[:, 2] - corner[:, 0]]).transpose(0, 2, 1),
+            dtype=np.float32,
+        )  # (3, k, m)
         self.face_w = np.ascontiguousarray(low.tangents[low.faces[:, 0], 3], dtype=np.float32)
         self.high_faces = np.ascontiguousarray(high_faces, dtype=np.int32)
         self.high_normals = np.ascontiguousarray(np.asarray(high_normals, dtype=np.float32).T)  # (3, n)
@@ -48,12 +58,16 @@ class SampleShader:
         self.cage = cage is not None
         self.front, self.back = np.float32(front), np.float32(back)
         # (3, m) high-poly face normals times the orientation sign, for the facing test of hits
-        self.face_n = (None if high_face_normals is None else
-                       np.ascontiguousarray((np.asarray(high_face_normals, np.float32) * np.float32(orientation)).T))
+        self.face_n = (
+            None
+            if high_face_normals is None
+            else np.ascontiguousarray((np.asarray(high_face_normals, np.float32) * np.float32(orientation)).T)
+        )
         self.backfacing = 0  # samples whose only hits faced away from the low surface (made misses)
 
-    def __call__(self, face: np.ndarray, bary: np.ndarray, valid: np.ndarray, stage: StageTimer
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def __call__(
+        self, face: np.ndarray, bary: np.ndarray, valid: np.ndarray, stage: StageTimer
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Shade samples (``valid`` False: a packet's empty lane, traced as an empty segment).
 
         Returns
@@ -84,16 +98,32 @@ class SampleShader:
             p, d_in = a[0:3], -d_out
         with stage("rays"):
             ta, fa, uva = self.scene.intersect(p.T, d_out.T, t_out, threads=1)
-            tb, fb, uvb = self.scene.intersect(p.T, d_in.T, np.where(valid, np.minimum(self.back, ta), -1.0),
-                                               threads=1)
+            tb, fb, uvb = self.scene.intersect(p.T, d_in.T, np.where(valid, np.minimum(self.back, ta), -1.0), threads=1)
         with stage("shading"):
             h = np.empty(s, dtype=np.float32)
             hit = np.empty(s, dtype=bool)
             tn = np.empty((3, s), dtype=np.float32)
             facing = self.face_n is not None
-            n_back = kernel.shade_hits(a, face, self.face_w, ta, fa, uva, tb, fb, uvb, self.cage, cos_a,
-                                       self.high_faces, self.high_normals,
-                                       self.face_n if facing else np.zeros((3, 1), np.float32), facing, h, hit, tn)
+            n_back = kernel.shade_hits(
+                a,
+                face,
+                self.face_w,
+                ta,
+                fa,
+                uva,
+                tb,
+                fb,
+                uvb,
+                self.cage,
+                cos_a,
+                self.high_faces,
+                self.high_normals,
+                self.face_n if facing else np.zeros((3, 1), np.float32),
+                facing,
+                h,
+                hit,
+                tn,
+            )
             if n_back:
                 with _LOCK:
                     self.backfacing += n_back
@@ -129,8 +159,7 @@ class SampleShader:
             # the hit nearest the low surface on the segment [P - back d, P + front d]: the first
             # hit outwards, then the first hit inwards no further than the outward one
             ta, fa, uva = self.scene.intersect(p.T, d_out.T, t_out, threads=1)
-            tb, fb, uvb = self.scene.intersect(p.T, d_in.T, np.where(valid, np.minimum(self.back, ta), -1.0),
-                                               threads=1)
+            tb, fb, uvb = self.scene.intersect(p.T, d_in.T, np.where(valid, np.minimum(self.back, ta), -1.0), threads=1)
         with stage("shading"):
             if self.face_n is not None:
                 # a hit belongs to this part's surface only if that surface faces the way the low
@@ -159,7 +188,8 @@ class SampleShader:
             tn = np.zeros((3, s), dtype=np.float32)
             tn[2] = 1.0
             tn[:, hit] = maps.fold_to_hemisphere(
-                maps.world_to_tangent_planar(hn, tan[:, hit], nrm[:, hit], self.face_w[face[hit]]))[0]
+                maps.world_to_tangent_planar(hn, tan[:, hit], nrm[:, hit], self.face_w[face[hit]])
+            )[0]
         return h.astype(np.float32, copy=False), hit, tn
 
 
@@ -219,27 +249,35 @@ class TexelGrid:
         self.hit = np.zeros((H, W), dtype=bool)
         self.backfacing = 0  # samples whose hits all faced away (set by the atlas bake)
 
-    def store(self, t0: int, t1: int, texel: np.ndarray, face: np.ndarray,
-              samples: tuple[np.ndarray, np.ndarray, np.ndarray], ss: int) -> None:
+    def store(
+        self,
+        t0: int,
+        t1: int,
+        texel: np.ndarray,
+        face: np.ndarray,
+        samples: tuple[np.ndarray, np.ndarray, np.ndarray],
+        ss: int,
+    ) -> None:
         """Reduce one tile's samples (texel = flat texel index of each) to its texels."""
         from pipeline.asset.images import quantize
 
         h, hit, tn = samples
         base = t0 * self.W
         n = (t1 - t0) * self.W
-        height = self.height.reshape(-1)[base:base + n]
-        normal = self.normal.reshape(-1, 3)[base:base + n]
-        face_t = self.face.reshape(-1)[base:base + n]
-        covered = self.covered.reshape(-1)[base:base + n]
-        hit_t = self.hit.reshape(-1)[base:base + n]
+        height = self.height.reshape(-1)[base : base + n]
+        normal = self.normal.reshape(-1, 3)[base : base + n]
+        face_t = self.face.reshape(-1)[base : base + n]
+        covered = self.covered.reshape(-1)[base : base + n]
+        hit_t = self.hit.reshape(-1)[base : base + n]
         local = texel - base
         if ss == 1:
             from pipeline.bake.kernels import shading_kernel
 
             kernel = shading_kernel()
             if kernel is not None:  # the same bits in one pass
-                kernel.store_texels(local, face, h, hit, tn, self.normal_y == "dx", height, normal, face_t,
-                                    covered, hit_t)
+                kernel.store_texels(
+                    local, face, h, hit, tn, self.normal_y == "dx", height, normal, face_t, covered, hit_t
+                )
                 return
             covered[local] = True
             hit_t[local] = hit
@@ -259,8 +297,16 @@ class TexelGrid:
         normal[got] = quantize(maps.encode_normals(maps.normalize(sums).astype(np.float32), self.normal_y), 16)
 
 
-def post_process(height: np.ndarray, face: np.ndarray, filled: np.ndarray, low: "LowPoly", h_min: float, h_max: float,
-                 depth_zero: float, normal_y: str) -> tuple[np.ndarray, np.ndarray]:
+def post_process(
+    height: np.ndarray,
+    face: np.ndarray,
+    filled: np.ndarray,
+    low: "LowPoly",
+    h_min: float,
+    h_max: float,
+    depth_zero: float,
+    normal_y: str,
+) -> tuple[np.ndarray, np.ndarray]:
     """Depth and derived normals from the padded height, in row tiles.
 
     Returns
@@ -284,8 +330,21 @@ def post_process(height: np.ndarray, face: np.ndarray, filled: np.ndarray, low: 
     def rows(r0):
         r1 = min(H, r0 + POST_ROWS)
         if kernel is not None:
-            kernel.post_rows(height, face, filled, su_f, sv_f, float(h_min), float(h_max), float(depth_zero),
-                             normal_y == "dx", r0, r1, depth, derived)
+            kernel.post_rows(
+                height,
+                face,
+                filled,
+                su_f,
+                sv_f,
+                float(h_min),
+                float(h_max),
+                float(depth_zero),
+                normal_y == "dx",
+                r0,
+                r1,
+                depth,
+                derived,
+            )
             return
         keep = filled[r0:r1]
         d = maps.height_to_depth(height[r0:r1], h_min, h_max)
@@ -294,8 +353,9 @@ def post_process(height: np.ndarray, face: np.ndarray, filled: np.ndarray, low: 
         # one row of halo each side: central differences across tile edges
         a, b = max(0, r0 - 1), min(H, r1 + 1)
         f = face[a:b]
-        n = maps.derived_normals(height[a:b], su_f[f], sv_f[f], mask=filled[a:b],
-                                 map_shape=(H, W))[r0 - a:r0 - a + (r1 - r0)]
+        n = maps.derived_normals(height[a:b], su_f[f], sv_f[f], mask=filled[a:b], map_shape=(H, W))[
+            r0 - a : r0 - a + (r1 - r0)
+        ]
         derived[r0:r1] = quantize(maps.encode_normals(n, normal_y), 16)
 
     with ThreadPoolExecutor(rays.available_cpus()) as pool:

@@ -60,8 +60,26 @@ def sample_rays(coef, face, b1, b2, valid, front, cage, a, d_out, t_out, cos_a):
 
 
 @njit
-def shade_hits(a, face, face_w, ta, fa, uva, tb, fb, uvb, cage, cos_a, high_faces, high_normals, face_n,
-               use_facing, h_out, hit_out, tn_out):
+def shade_hits(
+    a,
+    face,
+    face_w,
+    ta,
+    fa,
+    uva,
+    tb,
+    fb,
+    uvb,
+    cage,
+    cos_a,
+    high_faces,
+    high_normals,
+    face_n,
+    use_facing,
+    h_out,
+    hit_out,
+    tn_out,
+):
     """Pick each sample's hit, its height and its tangent-space normal; the count of samples whose
     only hits faced away from the low surface.
 

@@ -27,22 +27,26 @@ import numpy as np
 
 from pipeline.errors import UserError
 
-PACK_RESOLUTION = 1024   # largest atlas xatlas packs on; its UVs are normalised to any map size
-UNCAPPED_FACES = 20000   # above this face count charts are capped (auto cap) to keep xatlas fast
-AUTO_CHART_CAP = 0.02    # the cap then, a fraction of the surface area
-BRUTE_FORCE_FACES = 5000 # 'best' tries brute-force packing (every position) up to this face count
+PACK_RESOLUTION = 1024  # largest atlas xatlas packs on; its UVs are normalised to any map size
+UNCAPPED_FACES = 20000  # above this face count charts are capped (auto cap) to keep xatlas fast
+AUTO_CHART_CAP = 0.02  # the cap then, a fraction of the surface area
+BRUTE_FORCE_FACES = 5000  # 'best' tries brute-force packing (every position) up to this face count
 # 'best' also tries these (chart options, pack options); which one wins depends on the mesh
-BEST_OPTIONS = (({"max_cost": 4.0}, {}), ({"max_cost": 1.0}, {}), ({"max_cost": 1.0}, {"blockAlign": True}),
-                ({"max_cost": 4.0, "max_iterations": 2}, {}))
+BEST_OPTIONS = (
+    ({"max_cost": 4.0}, {}),
+    ({"max_cost": 1.0}, {}),
+    ({"max_cost": 1.0}, {"blockAlign": True}),
+    ({"max_cost": 4.0, "max_iterations": 2}, {}),
+)
 SCALED_OPTIONS = (({}, {}), ({"max_cost": 4.0, "max_iterations": 2}, {}))
-SMALL_AREA = 1.0         # meshes of a smaller surface area (object units²) are scaled up to
-NORMAL_AREA = 16.0       # this one before unwrapping
-UNDERFILLED = 0.9        # an atlas side below this fraction of the packing resolution is filled
-FILL_MAX_SCALE = 1.3     # the fill's bisection bracket: 1 .. this times the scale that spans the atlas
-FILL_STEPS = 4           # bisection steps (packings) of the fill
-FILL_CANDIDATES = 2      # 'best' fills only this many candidates (ranked by their area scaled to span)
+SMALL_AREA = 1.0  # meshes of a smaller surface area (object units²) are scaled up to
+NORMAL_AREA = 16.0  # this one before unwrapping
+UNDERFILLED = 0.9  # an atlas side below this fraction of the packing resolution is filled
+FILL_MAX_SCALE = 1.3  # the fill's bisection bracket: 1 .. this times the scale that spans the atlas
+FILL_STEPS = 4  # bisection steps (packings) of the fill
+FILL_CANDIDATES = 2  # 'best' fills only this many candidates (ranked by their area scaled to span)
 SCORE_RESOLUTION = 1024  # covered texels are counted on a map of at most this size (the bake
-                         # counts them again at its own resolution: stats.coverage)
+# counts them again at its own resolution: stats.coverage)
 
 
 def uv_valid(uvs: np.ndarray | None, faces: np.ndarray, tol: float = 1e-4) -> tuple[bool, str]:
@@ -67,8 +71,9 @@ def uv_valid(uvs: np.ndarray | None, faces: np.ndarray, tol: float = 1e-4) -> tu
     if uvs.min() < -tol or uvs.max() > 1 + tol:
         return False, f"UVs leave [0, 1] (range {uvs.min():.3g} .. {uvs.max():.3g}): tiled/UDIM UVs are not supported"
     t = uvs[faces]
-    area = 0.5 * np.abs((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
-                        - (t[:, 1, 1] - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0]))
+    area = 0.5 * np.abs(
+        (t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1]) - (t[:, 1, 1] - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0])
+    )
     degenerate = float((area < 1e-12).mean())
     if degenerate > 0.05:
         return False, f"{degenerate:.0%} of the faces have zero UV area"
@@ -110,13 +115,24 @@ def uv_area(uvs: np.ndarray, faces: np.ndarray) -> float:
     faces : (m, 3) int
     """
     t = np.asarray(uvs, np.float64)[faces]
-    return float(0.5 * np.abs((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
-                              - (t[:, 1, 1] - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0])).sum())
+    return float(
+        0.5
+        * np.abs(
+            (t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
+            - (t[:, 1, 1] - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0])
+        ).sum()
+    )
 
 
-def unwrap(positions: np.ndarray, faces: np.ndarray, normals: np.ndarray, resolution: int,
-           max_chart_area: float | None = None, pack_padding: int | None = None, quality: str = "fast"
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+def unwrap(
+    positions: np.ndarray,
+    faces: np.ndarray,
+    normals: np.ndarray,
+    resolution: int,
+    max_chart_area: float | None = None,
+    pack_padding: int | None = None,
+    quality: str = "fast",
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
     """Unwrap a mesh with xatlas.
 
     Parameters
@@ -182,14 +198,25 @@ def unwrap(positions: np.ndarray, faces: np.ndarray, normals: np.ndarray, resolu
     scales = [1.0] + ([float(np.sqrt(NORMAL_AREA / total))] if total < SMALL_AREA else [])
     candidates = [(1.0, *option) for option in options]
     # scaled up: only the options that won there (bunny, igea at 2000-3000 faces): 'best' stays under 3 s
-    candidates += [(scale, *option) for scale in scales[1:] for option in options
-                   if (option[2], option[3]) in SCALED_OPTIONS]
+    candidates += [
+        (scale, *option) for scale in scales[1:] for option in options if (option[2], option[3]) in SCALED_OPTIONS
+    ]
     packed = []  # (score, score once filled to span the atlas, result, scale, cand_res, brute, padding, chart, pack)
     for scale, cand_res, brute, chart, pack in candidates:
         # the gap in the packing atlas's texels; xatlas' atlas comes out near cand_res a side
         padding = max(1, int(round(gap * cand_res / resolution)))
-        result = _pack(xatlas, positions * np.float32(scale), faces_u, normals, cap * total * scale ** 2, cand_res,
-                       padding, brute, chart, pack)
+        result = _pack(
+            xatlas,
+            positions * np.float32(scale),
+            faces_u,
+            normals,
+            cap * total * scale**2,
+            cand_res,
+            padding,
+            brute,
+            chart,
+            pack,
+        )
         if result is None:
             continue
         score = uv_area(result[2], result[1])
@@ -203,28 +230,48 @@ def unwrap(positions: np.ndarray, faces: np.ndarray, normals: np.ndarray, resolu
     for score, _spanning, result, scale, cand_res, brute, padding, chart, pack in packed:
         fill = 1.0
         if any(c[2] is result for c in fillable):
-            score, result, fill = _fill(xatlas, positions * np.float32(scale), faces_u, normals,
-                                        cap * total * scale ** 2, cand_res, padding, chart, pack, result, score)
+            score, result, fill = _fill(
+                xatlas,
+                positions * np.float32(scale),
+                faces_u,
+                normals,
+                cap * total * scale**2,
+                cand_res,
+                padding,
+                chart,
+                pack,
+                result,
+                score,
+            )
         if best is None or score > best[0]:
             best = (score, *result, scale, cand_res, brute, padding, chart, pack, fill)
     if best is None:
         raise UserError(f"xatlas could not pack the charts into one {resolution}x{resolution} atlas")
     _, vmap, new_faces, uvs, atlas, side, scale, cand_res, brute, padding, chart, pack, fill = best
-    stats = {"charts": int(atlas.chart_count), "atlas_utilization": float(np.mean(atlas.utilization)),
-             "covered_fraction": covered_fraction(uvs, new_faces, min(int(resolution), SCORE_RESOLUTION)),
-             "atlas_size": [int(atlas.width), int(atlas.height)], "pack_resolution": cand_res,
-             "pack_padding": round(padding * resolution / side, 2), "max_chart_area": cap,
-             "uv_quality": quality, "brute_force": bool(brute), "chart_options": dict(chart),
-             "pack_options": dict(pack), "fill_scale": round(float(fill), 4),
-             "position_scale": round(scale, 6),
-             "candidates": len(candidates),
-             "texels_per_unit": float(atlas.texels_per_unit) * scale * resolution / side,
-             "unwrap_s": round(time.perf_counter() - t0, 4)}
+    stats = {
+        "charts": int(atlas.chart_count),
+        "atlas_utilization": float(np.mean(atlas.utilization)),
+        "covered_fraction": covered_fraction(uvs, new_faces, min(int(resolution), SCORE_RESOLUTION)),
+        "atlas_size": [int(atlas.width), int(atlas.height)],
+        "pack_resolution": cand_res,
+        "pack_padding": round(padding * resolution / side, 2),
+        "max_chart_area": cap,
+        "uv_quality": quality,
+        "brute_force": bool(brute),
+        "chart_options": dict(chart),
+        "pack_options": dict(pack),
+        "fill_scale": round(float(fill), 4),
+        "position_scale": round(scale, 6),
+        "candidates": len(candidates),
+        "texels_per_unit": float(atlas.texels_per_unit) * scale * resolution / side,
+        "unwrap_s": round(time.perf_counter() - t0, 4),
+    }
     return vmap, new_faces, uvs, stats
 
 
-def _fill(xatlas, positions, faces_u, normals, max_area, resolution, padding, chart_options, pack_options,
-          result, score):
+def _fill(
+    xatlas, positions, faces_u, normals, max_area, resolution, padding, chart_options, pack_options, result, score
+):
     """Raise an underfilled packing's scale until it no longer fits one atlas; the best-covering
     packing that fits, its score and its scale over xatlas' own estimate (1 = kept as it was).
 
@@ -236,8 +283,19 @@ def _fill(xatlas, positions, faces_u, normals, max_area, resolution, padding, ch
     low, high, scale = 1.0, FILL_MAX_SCALE, 1.0
     for _ in range(FILL_STEPS):
         mid = 0.5 * (low + high)
-        atlas = _generate(xatlas, positions, faces_u, normals, max_area, resolution, padding, False,
-                          chart_options, pack_options, tpu * mid)
+        atlas = _generate(
+            xatlas,
+            positions,
+            faces_u,
+            normals,
+            max_area,
+            resolution,
+            padding,
+            False,
+            chart_options,
+            pack_options,
+            tpu * mid,
+        )
         if atlas.atlas_count != 1:
             high = mid
             continue
@@ -249,8 +307,19 @@ def _fill(xatlas, positions, faces_u, normals, max_area, resolution, padding, ch
     return score, result, scale
 
 
-def _generate(xatlas, positions, faces_u, normals, max_area, resolution, padding, brute, chart_options,
-              pack_options, texels_per_unit):
+def _generate(
+    xatlas,
+    positions,
+    faces_u,
+    normals,
+    max_area,
+    resolution,
+    padding,
+    brute,
+    chart_options,
+    pack_options,
+    texels_per_unit,
+):
     """One xatlas run (charts and packing); the Atlas."""
     chart = xatlas.ChartOptions()
     if max_area > 0:
@@ -277,8 +346,19 @@ def _pack(xatlas, positions, faces_u, normals, max_area, resolution, padding, br
     for shrink in (1.0, 0.8, 0.6, 0.45, 0.3):
         # 0: xatlas estimates the scale that fills `resolution`; if that spills into a second
         # atlas, a smaller explicit scale
-        atlas = _generate(xatlas, positions, faces_u, normals, max_area, resolution, padding, brute,
-                          chart_options, pack_options, 0.0 if shrink == 1.0 else tpu * shrink)
+        atlas = _generate(
+            xatlas,
+            positions,
+            faces_u,
+            normals,
+            max_area,
+            resolution,
+            padding,
+            brute,
+            chart_options,
+            pack_options,
+            0.0 if shrink == 1.0 else tpu * shrink,
+        )
         if shrink == 1.0:
             tpu = float(atlas.texels_per_unit)
         if atlas.atlas_count == 1:
@@ -298,8 +378,9 @@ def _atlas_uvs(atlas):
     new_faces = np.asarray(new_faces, dtype=np.int64)
     # xatlas' v runs down the atlas image: flip to our v-up if that mirrors the charts
     t = uvs[new_faces]
-    signed = ((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
-              - (t[:, 1, 1] - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0]))
+    signed = (t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1]) - (t[:, 1, 1] - t[:, 0, 1]) * (
+        t[:, 2, 0] - t[:, 0, 0]
+    )
     if signed.sum() < 0:
         uvs[:, 1] = 1.0 - uvs[:, 1]
     return np.asarray(vmap, dtype=np.int64), new_faces, uvs, atlas, side

@@ -33,8 +33,18 @@ PADDED_MAPS = ("normal", "normal_derived", "depth", "height", "normal_depth")
 
 BAND_TEXELS = 1 << 20  # texels a band holds: 64 rows at 16384² (a float64 RGB band is 25 MB)
 
-__all__ = ["BAND_TEXELS", "Band", "CheckedAsset", "EXPECTED_FORMAT", "FILE_KEYS", "MANIFEST", "NORMAL_MAPS",
-           "OPTIONAL_FILE_KEYS", "PADDED_MAPS", "decode_normals"]
+__all__ = [
+    "BAND_TEXELS",
+    "Band",
+    "CheckedAsset",
+    "EXPECTED_FORMAT",
+    "FILE_KEYS",
+    "MANIFEST",
+    "NORMAL_MAPS",
+    "OPTIONAL_FILE_KEYS",
+    "PADDED_MAPS",
+    "decode_normals",
+]
 
 
 @dataclass(frozen=True)
@@ -221,9 +231,9 @@ class CheckedAsset:
                     buffers = [b if a is None else np.concatenate([a, b]) for a, b in zip(buffers, blocks)]
                     filled += len(blocks[0])
                 w0 = max(0, r0 - halo)
-                yield Band(r0, r1, w0, tuple(b[w0 - start:want - start] for b in buffers))
+                yield Band(r0, r1, w0, tuple(b[w0 - start : want - start] for b in buffers))
                 keep = max(0, r1 - halo)
-                buffers = [b[keep - start:] for b in buffers]
+                buffers = [b[keep - start :] for b in buffers]
                 start = keep
         finally:
             for reader in readers:
@@ -235,7 +245,7 @@ class CheckedAsset:
             w, h = self.resolution
             flag = np.empty((h, w), bool)
             for band in self.bands(key):
-                np.greater(band.maps[0][:, :, 0], 0.5, out=flag[band.r0:band.r1])
+                np.greater(band.maps[0][:, :, 0], 0.5, out=flag[band.r0 : band.r1])
             self._flags[key] = flag
         return self._flags[key]
 

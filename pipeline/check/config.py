@@ -110,13 +110,11 @@ class CheckConfig:
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise UserError(f"check threshold {name} = {getattr(self, name)} must lie in [0, 1]")
         if not -1.0 <= self.green_min_correlation <= 1.0:
-            raise UserError(f"check threshold green_min_correlation = {self.green_min_correlation} "
-                            "must lie in [-1, 1]")
+            raise UserError(f"check threshold green_min_correlation = {self.green_min_correlation} must lie in [-1, 1]")
         if not -1.0 <= self.golden_min_ssim <= 1.0:
             raise UserError(f"check threshold golden_min_ssim = {self.golden_min_ssim} must lie in [-1, 1]")
         if self.gltf_validator not in ("auto", "require", "off"):
-            raise UserError(f"check setting gltf_validator must be auto, require or off, "
-                            f"not {self.gltf_validator!r}")
+            raise UserError(f"check setting gltf_validator must be auto, require or off, not {self.gltf_validator!r}")
         if not 16 <= self.golden_size <= 2048:
             raise UserError(f"check setting golden_size = {self.golden_size} must lie in 16 .. 2048")
 
@@ -249,8 +247,9 @@ def _from_table(cls, table, path, section):
         raise UserError(exc.message, path) from None
 
 
-def load_config(cls: type, section: str, config_path: str | os.PathLike | None = None,
-                start: str | os.PathLike | None = None) -> tuple[Any, str | None]:
+def load_config(
+    cls: type, section: str, config_path: str | os.PathLike | None = None, start: str | os.PathLike | None = None
+) -> tuple[Any, str | None]:
     """Build ``cls`` (``CheckConfig`` or ``DiffConfig``) from a TOML file or pyproject.toml.
 
     Parameters
@@ -281,14 +280,16 @@ def load_config(cls: type, section: str, config_path: str | os.PathLike | None =
     return _from_table(cls, table, pyproject, f"tool.parallax.{section}"), str(pyproject)
 
 
-def load_check_config(config_path: str | os.PathLike | None = None,
-                      start: str | os.PathLike | None = None) -> tuple[CheckConfig, str | None]:
+def load_check_config(
+    config_path: str | os.PathLike | None = None, start: str | os.PathLike | None = None
+) -> tuple[CheckConfig, str | None]:
     """``load_config(CheckConfig, 'check', ...)``."""
     return load_config(CheckConfig, "check", config_path, start)
 
 
-def load_diff_config(config_path: str | os.PathLike | None = None,
-                     start: str | os.PathLike | None = None) -> tuple[DiffConfig, str | None]:
+def load_diff_config(
+    config_path: str | os.PathLike | None = None, start: str | os.PathLike | None = None
+) -> tuple[DiffConfig, str | None]:
     """``load_config(DiffConfig, 'diff', ...)``."""
     return load_config(DiffConfig, "diff", config_path, start)
 

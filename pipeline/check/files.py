@@ -28,12 +28,26 @@ def check_manifest(asset: CheckedAsset, config: CheckConfig) -> CheckResult:
         source = AssetFolder(asset.folder, complete=True)
     except ManifestError as exc:
         measured = exc.found or ""
-        return make_result(name, False, f"{MANIFEST}: {exc.message}", measured, threshold if measured else "",
-                           _MANIFEST_ADVICE.get(exc.kind, advice), MANIFEST)
+        return make_result(
+            name,
+            False,
+            f"{MANIFEST}: {exc.message}",
+            measured,
+            threshold if measured else "",
+            _MANIFEST_ADVICE.get(exc.kind, advice),
+            MANIFEST,
+        )
     manifest = source.manifest
     asset.source = source
-    return make_result(name, True, f"{MANIFEST}: {SCHEMA} version {manifest['version']}, asset "
-                       f"{manifest.get('name')!r}", f"{SCHEMA} v{manifest['version']}", threshold, advice, MANIFEST)
+    return make_result(
+        name,
+        True,
+        f"{MANIFEST}: {SCHEMA} version {manifest['version']}, asset {manifest.get('name')!r}",
+        f"{SCHEMA} v{manifest['version']}",
+        threshold,
+        advice,
+        MANIFEST,
+    )
 
 
 def check_files(asset: CheckedAsset, config: CheckConfig) -> list:
@@ -42,8 +56,10 @@ def check_files(asset: CheckedAsset, config: CheckConfig) -> list:
     """
     manifest = asset.need_manifest()
     results = []
-    advice = ("a file was edited, truncated or replaced after the bake: re-bake, or restore the folder "
-              "as one unit (never edit single maps)")
+    advice = (
+        "a file was edited, truncated or replaced after the bake: re-bake, or restore the folder "
+        "as one unit (never edit single maps)"
+    )
     for key in FILE_KEYS + tuple(k for k in OPTIONAL_FILE_KEYS if k in manifest["files"]):
         entry = manifest["files"][key]
         rel = entry["path"]
@@ -51,13 +67,21 @@ def check_files(asset: CheckedAsset, config: CheckConfig) -> list:
             path = asset.source.file_path(key)
         except UserError as exc:
             asset.broken[key] = one_line(exc.message)
-            results.append(make_result("files", False, f"{rel}: {asset.broken[key]}", file=rel,
-                                       advice="file paths in asset.json must be relative names inside the folder"))
+            results.append(
+                make_result(
+                    "files",
+                    False,
+                    f"{rel}: {asset.broken[key]}",
+                    file=rel,
+                    advice="file paths in asset.json must be relative names inside the folder",
+                )
+            )
             continue
         if not path.is_file():
             asset.broken[key] = "missing"
-            results.append(make_result("files", False, f"{rel}: listed in {MANIFEST} but missing", file=rel,
-                                       advice=advice))
+            results.append(
+                make_result("files", False, f"{rel}: listed in {MANIFEST} but missing", file=rel, advice=advice)
+            )
             continue
         size, digest = path.stat().st_size, file_sha256(path)
         problems = []
@@ -65,14 +89,30 @@ def check_files(asset: CheckedAsset, config: CheckConfig) -> list:
             problems.append(f"size is {size} bytes, {MANIFEST} says {entry.get('bytes')}")
         if entry.get("sha256") != digest:
             problems.append(f"SHA-256 {digest[:12]}... does not match {MANIFEST} ({str(entry.get('sha256'))[:12]}...)")
-        results.append(make_result("files", not problems,
-                                   f"{rel}: " + ("; ".join(problems) if problems else f"{size} bytes, SHA-256 matches"),
-                                   measured=f"{digest[:12]}", threshold=f"{str(entry.get('sha256'))[:12]}",
-                                   advice=advice, file=rel, value=size, details={"sha256": digest, "bytes": size}))
+        results.append(
+            make_result(
+                "files",
+                not problems,
+                f"{rel}: " + ("; ".join(problems) if problems else f"{size} bytes, SHA-256 matches"),
+                measured=f"{digest[:12]}",
+                threshold=f"{str(entry.get('sha256'))[:12]}",
+                advice=advice,
+                file=rel,
+                value=size,
+                details={"sha256": digest, "bytes": size},
+            )
+        )
     if manifest.get("mesh") != manifest["files"]["mesh"]["path"]:
-        results.append(make_result("files", False, f"{MANIFEST}: mesh is {manifest.get('mesh')!r} but "
-                                   f"files.mesh.path is {manifest['files']['mesh']['path']!r}", advice=advice,
-                                   file=MANIFEST))
+        results.append(
+            make_result(
+                "files",
+                False,
+                f"{MANIFEST}: mesh is {manifest.get('mesh')!r} but "
+                f"files.mesh.path is {manifest['files']['mesh']['path']!r}",
+                advice=advice,
+                file=MANIFEST,
+            )
+        )
     return results
 
 
@@ -81,6 +121,7 @@ def check_formats(asset: CheckedAsset, config: CheckConfig) -> list:
     as ASSET_FORMAT.md prescribes and as its ``files`` entry records.
     """
     from pipeline.asset.images import image_info
+
     manifest = asset.need_manifest()
     w, h = asset.resolution
     results = []
@@ -94,8 +135,15 @@ def check_formats(asset: CheckedAsset, config: CheckConfig) -> list:
             info = image_info(asset.file_path(key))
         except UserError as exc:
             asset.broken[key] = one_line(exc.message)
-            results.append(make_result("formats", False, f"{rel}: cannot read the image header ({asset.broken[key]})",
-                                       advice="the file is not a readable image: re-bake", file=rel))
+            results.append(
+                make_result(
+                    "formats",
+                    False,
+                    f"{rel}: cannot read the image header ({asset.broken[key]})",
+                    advice="the file is not a readable image: re-bake",
+                    file=rel,
+                )
+            )
             continue
         entry = manifest["files"][key]
         got_fmt = "exr" if info.format == "openexr" else info.format
@@ -119,9 +167,18 @@ def check_formats(asset: CheckedAsset, config: CheckConfig) -> list:
             problems.append(f"{MANIFEST} records {', '.join(wrong)}")
         if problems:
             asset.broken.setdefault(key, "; ".join(problems))
-        results.append(make_result("formats", not problems, f"{rel}: " + ("; ".join(problems) or measured),
-                                   measured, threshold, "re-bake: maps must all have the manifest's resolution and "
-                                   "the bit depth of ASSET_FORMAT.md (16-bit normal/depth, float EXR height)", rel))
+        results.append(
+            make_result(
+                "formats",
+                not problems,
+                f"{rel}: " + ("; ".join(problems) or measured),
+                measured,
+                threshold,
+                "re-bake: maps must all have the manifest's resolution and "
+                "the bit depth of ASSET_FORMAT.md (16-bit normal/depth, float EXR height)",
+                rel,
+            )
+        )
     return results
 
 
@@ -137,12 +194,17 @@ def check_decode(asset: CheckedAsset, config: CheckConfig) -> list:
             for _band in asset.bands(key):
                 pass  # every band decodes, one at a time
         except NotRun as exc:
-            results.append(make_result("decode", False, f"{rel}: cannot be decoded: {asset.broken.get(key, exc)}",
-                                       advice="the file is truncated or corrupt: re-bake", file=rel))
+            results.append(
+                make_result(
+                    "decode",
+                    False,
+                    f"{rel}: cannot be decoded: {asset.broken.get(key, exc)}",
+                    advice="the file is truncated or corrupt: re-bake",
+                    file=rel,
+                )
+            )
             continue
         w, h = asset.resolution
         shape = f"{w}x{h}x{EXPECTED_FORMAT[key][0]}"
-        results.append(make_result("decode", True, f"{rel}: {shape} decoded",
-                                   file=rel))
+        results.append(make_result("decode", True, f"{rel}: {shape} decoded", file=rel))
     return results
-

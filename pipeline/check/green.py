@@ -39,12 +39,11 @@ def height_gradient(height: np.ndarray, valid: np.ndarray, rows: Optional[int] =
     h_, w_ = height.shape
     h_ = h_ if rows is None else rows
     interior = np.zeros_like(valid)
-    interior[1:-1, 1:-1] = (valid[1:-1, 1:-1] & valid[:-2, 1:-1] & valid[2:, 1:-1]
-                            & valid[1:-1, :-2] & valid[1:-1, 2:])
+    interior[1:-1, 1:-1] = valid[1:-1, 1:-1] & valid[:-2, 1:-1] & valid[2:, 1:-1] & valid[1:-1, :-2] & valid[1:-1, 2:]
     dh_du = np.zeros_like(height)
     dh_dv = np.zeros_like(height)
-    dh_du[:, 1:-1] = (height[:, 2:] - height[:, :-2]) * 0.5 * w_    # dc = 1 texel = 1 / W in u
-    dh_dv[1:-1, :] = -(height[2:, :] - height[:-2, :]) * 0.5 * h_   # dr = 1 texel = -1 / H in v
+    dh_du[:, 1:-1] = (height[:, 2:] - height[:, :-2]) * 0.5 * w_  # dc = 1 texel = 1 / W in u
+    dh_dv[1:-1, :] = -(height[2:, :] - height[:-2, :]) * 0.5 * h_  # dr = 1 texel = -1 / H in v
     return dh_du, dh_dv, interior
 
 
@@ -245,9 +244,13 @@ def green_correlation(sums: GreenSums, slope: Sums) -> dict:
         out[f"corr_x_{name}"] = corr_x.value()
     scores = {m: out[f"corr_y_{m}"] for m in sums.models if math.isfinite(out[f"corr_y_{m}"])}
     best = max(scores, key=scores.get) if scores else "uv"
-    out.update(best=best, corr_y=out[f"corr_y_{best}"], corr_x=out[f"corr_x_{best}"],
-               texels=out[f"texels_{best}"],
-               flipped=max((-v for v in scores.values()), default=float("nan")))
+    out.update(
+        best=best,
+        corr_y=out[f"corr_y_{best}"],
+        corr_x=out[f"corr_x_{best}"],
+        texels=out[f"texels_{best}"],
+        flipped=max((-v for v in scores.values()), default=float("nan")),
+    )
     out["rms_slope_uv"] = math.sqrt(slope.totals()[0] / slope.count) if slope.count else 0.0
     return out
 
@@ -261,7 +264,7 @@ def _green_pass(asset, keys, prims):
     slope = Sums(1)
     for band in asset.bands("height", *keys, halo=1):
         height = band.maps[0][:, :, 0].astype(np.float64)
-        hit = covered_hit[band.w0:band.w1] & np.isfinite(height)
+        hit = covered_hit[band.w0 : band.w1] & np.isfinite(height)
         core = band.core
         dh_du, dh_dv, interior = height_gradient(np.where(hit, height, 0.0), hit, rows=h)
         predicted = {"uv": (np.stack([-dh_du[core], -dh_dv[core]], axis=2), interior[core])}
@@ -324,28 +327,56 @@ def check_normal_green(asset: CheckedAsset, config: CheckConfig) -> list:
         details = {key_: value for key_, value in g.items()}
         details["rms_slope"] = slope
         if count < 16 or slope < config.green_min_gradient:
-            results.append(make_result("normal_green", False,
-                                       f"{rel}: the height map is too flat here ({count} interior "
-                                       f"texels, RMS slope {fmt(slope)}) to test the green direction",
-                                       f"slope {fmt(slope)}", threshold, "nothing to do for a flat asset", rel,
-                                       None, details, warn=True))
+            results.append(
+                make_result(
+                    "normal_green",
+                    False,
+                    f"{rel}: the height map is too flat here ({count} interior "
+                    f"texels, RMS slope {fmt(slope)}) to test the green direction",
+                    f"slope {fmt(slope)}",
+                    threshold,
+                    "nothing to do for a flat asset",
+                    rel,
+                    None,
+                    details,
+                    warn=True,
+                )
+            )
             continue
         corr = g["corr_y"]
         ok = corr >= config.green_min_correlation
         other = "dx" if convention == "gl" else "gl"
-        figures = ", ".join(f"{m} model: corr(n.y) {g[f'corr_y_{m}']:.3f}, corr(n.x) {g[f'corr_x_{m}']:.3f}"
-                            for m in ("surface", "uv") if f"corr_y_{m}" in g) + surface_note
+        figures = (
+            ", ".join(
+                f"{m} model: corr(n.y) {g[f'corr_y_{m}']:.3f}, corr(n.x) {g[f'corr_x_{m}']:.3f}"
+                for m in ("surface", "uv")
+                if f"corr_y_{m}" in g
+            )
+            + surface_note
+        )
         if ok:
             msg = f"{rel}: green follows normal_y '{convention}' ({figures})"
         elif g["flipped"] >= config.green_min_correlation:
-            msg = (f"{rel}: green channel is flipped ({figures}): the map follows '{other}' but {MANIFEST} "
-                   f"says normal_y '{convention}'")
+            msg = (
+                f"{rel}: green channel is flipped ({figures}): the map follows '{other}' but {MANIFEST} "
+                f"says normal_y '{convention}'"
+            )
         else:
             msg = f"{rel}: the normal map's y does not follow the height map ({figures})"
-        results.append(make_result("normal_green", ok, msg, f"{corr:.3f} ({g['best']})", threshold,
-                                   f"the green channel does not match conventions.normal_y: re-bake with "
-                                   f"--normal-y {convention}, or flip the map's green and record normal_y "
-                                   f"'{other}'; if x correlates weakly too, the normal map does not belong to "
-                                   f"this height map", rel, corr, details))
+        results.append(
+            make_result(
+                "normal_green",
+                ok,
+                msg,
+                f"{corr:.3f} ({g['best']})",
+                threshold,
+                f"the green channel does not match conventions.normal_y: re-bake with "
+                f"--normal-y {convention}, or flip the map's green and record normal_y "
+                f"'{other}'; if x correlates weakly too, the normal map does not belong to "
+                f"this height map",
+                rel,
+                corr,
+                details,
+            )
+        )
     return results
-

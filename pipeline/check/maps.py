@@ -69,12 +69,22 @@ def check_finite(asset: CheckedAsset, config: CheckConfig) -> list:
         details = {}
         if n:
             r, c = first
-            msg = (f"{rel}: {n} texel(s) hold NaN or Inf ({n_nan} NaN, "
-                   f"{n_inf} Inf values), first at row {r}, column {c}")
+            msg = f"{rel}: {n} texel(s) hold NaN or Inf ({n_nan} NaN, {n_inf} Inf values), first at row {r}, column {c}"
             details = {"texels": n, "first": [r, c]}
-        results.append(make_result("finite", n == 0, msg, str(n), "0",
-                                   "a ray or division produced NaN/Inf: re-bake; if it persists, report the "
-                                   "inputs (degenerate low-poly triangles are the usual cause)", rel, n, details))
+        results.append(
+            make_result(
+                "finite",
+                n == 0,
+                msg,
+                str(n),
+                "0",
+                "a ray or division produced NaN/Inf: re-bake; if it persists, report the "
+                "inputs (degenerate low-poly triangles are the usual cause)",
+                rel,
+                n,
+                details,
+            )
+        )
     return results
 
 
@@ -87,7 +97,7 @@ def check_height_range(asset: CheckedAsset, config: CheckConfig) -> CheckResult:
     lows, highs = [], []
     for band in asset.bands("height"):
         height = band.maps[0][:, :, 0]
-        values = height[hit[band.r0:band.r1] & np.isfinite(height)]
+        values = height[hit[band.r0 : band.r1] & np.isfinite(height)]
         if values.size:
             lows.append(values.min())
             highs.append(values.max())
@@ -96,30 +106,46 @@ def check_height_range(asset: CheckedAsset, config: CheckConfig) -> CheckResult:
     hmin, hmax = float(manifest["height"]["min"]), float(manifest["height"]["max"])
     advice = "asset.json and height.exr disagree: re-bake (do not edit maps or the manifest by hand)"
     if not lows:
-        return make_result("height_range", False, f"{rel}: no covered texel hit the high-poly, no height range",
-                           advice="check the high/low pairing and --front/--back distances", file=rel)
+        return make_result(
+            "height_range",
+            False,
+            f"{rel}: no covered texel hit the high-poly, no height range",
+            advice="check the high/low pairing and --front/--back distances",
+            file=rel,
+        )
     mmin, mmax = float(min(lows)), float(max(highs))
     scale = max(hmax - hmin, 1.0 if hmax == hmin else 0.0)
     tol = config.height_range_tolerance * scale
     err = max(abs(mmin - hmin), abs(mmax - hmax))
     problems = []
     if err > tol:
-        problems.append(f"covered texels range over [{fmt(mmin)}, {fmt(mmax)}] but {MANIFEST} records "
-                        f"[{fmt(hmin)}, {fmt(hmax)}]")
+        problems.append(
+            f"covered texels range over [{fmt(mmin)}, {fmt(mmax)}] but {MANIFEST} records [{fmt(hmin)}, {fmt(hmax)}]"
+        )
     par = manifest["parallax"]
     if hmax > hmin:
         d0 = min(max(hmax / (hmax - hmin), 0.0), 1.0)
         if abs(float(par["depth_of_zero_height"]) - d0) > 1e-6 + config.height_range_tolerance:
-            problems.append(f"parallax.depth_of_zero_height is {fmt(par['depth_of_zero_height'])}, "
-                            f"the range gives {fmt(d0)}")
+            problems.append(
+                f"parallax.depth_of_zero_height is {fmt(par['depth_of_zero_height'])}, the range gives {fmt(d0)}"
+            )
     hs = (hmax - hmin) * float(par["uv_per_object_unit"])
     if abs(float(par["height_scale_uv"]) - hs) > 1e-6 * max(1.0, abs(hs)) + config.height_range_tolerance * abs(hs):
-        problems.append(f"parallax.height_scale_uv is {fmt(par['height_scale_uv'])}, (max - min) * "
-                        f"uv_per_object_unit gives {fmt(hs)}")
-    return make_result("height_range", not problems, f"{rel}: " + ("; ".join(problems) or
-                       f"range [{fmt(mmin)}, {fmt(mmax)}] matches {MANIFEST}"),
-                       fmt(err), f"<= {fmt(tol)}", advice, rel, err,
-                       {"measured": [mmin, mmax], "recorded": [hmin, hmax]})
+        problems.append(
+            f"parallax.height_scale_uv is {fmt(par['height_scale_uv'])}, (max - min) * "
+            f"uv_per_object_unit gives {fmt(hs)}"
+        )
+    return make_result(
+        "height_range",
+        not problems,
+        f"{rel}: " + ("; ".join(problems) or f"range [{fmt(mmin)}, {fmt(mmax)}] matches {MANIFEST}"),
+        fmt(err),
+        f"<= {fmt(tol)}",
+        advice,
+        rel,
+        err,
+        {"measured": [mmin, mmax], "recorded": [hmin, hmax]},
+    )
 
 
 def check_depth(asset: CheckedAsset, config: CheckConfig) -> CheckResult:
@@ -137,7 +163,7 @@ def check_depth(asset: CheckedAsset, config: CheckConfig) -> CheckResult:
     for band in asset.bands("depth", "height"):
         depth = band.maps[0][:, :, 0].astype(np.float64)
         height = band.maps[1][:, :, 0].astype(np.float64)
-        hit = covered_hit[band.r0:band.r1] & np.isfinite(height) & np.isfinite(depth)
+        hit = covered_hit[band.r0 : band.r1] & np.isfinite(height) & np.isfinite(depth)
         out_of_range += int(((depth < 0) | (depth > 1)).sum())
         if hmax > hmin:
             expected = np.clip((hmax - height) / (hmax - hmin), 0.0, 1.0)
@@ -159,18 +185,28 @@ def check_depth(asset: CheckedAsset, config: CheckConfig) -> CheckResult:
         problems.append(f"{out_of_range} texel(s) outside [0, 1]")
     if n_bad:
         r, c = worst.where
-        problems.append(f"{n_bad} covered texel(s) differ from (h_max - h) / (h_max - h_min) of "
-                        f"{asset.file_name('height')} by more than {fmt(config.depth_tolerance)} "
-                        f"(worst {fmt(max_err)} at row {r}, column {c}: depth {fmt(at_worst[0])}, "
-                        f"expected {fmt(at_worst[1])})")
+        problems.append(
+            f"{n_bad} covered texel(s) differ from (h_max - h) / (h_max - h_min) of "
+            f"{asset.file_name('height')} by more than {fmt(config.depth_tolerance)} "
+            f"(worst {fmt(max_err)} at row {r}, column {c}: depth {fmt(at_worst[0])}, "
+            f"expected {fmt(at_worst[1])})"
+        )
         if n_hit and n_bad > 0.5 * n_hit:
             if max(inverted) <= config.depth_tolerance * 2:
                 problems.append("depth looks inverted (white = highest): depth must be white = deep")
     msg = f"{rel}: " + ("; ".join(problems) or f"matches height within {fmt(max_err)} on {n_hit} texels")
-    return make_result("depth", not problems, msg, fmt(max_err), f"<= {fmt(config.depth_tolerance)}",
-                       "depth.png does not follow height.exr and the recorded range: re-bake; a tool that rewrote "
-                       "depth.png may have rescaled, inverted or 8-bit quantised it", rel, max_err,
-                       {"texels_over": n_bad, "out_of_range": out_of_range})
+    return make_result(
+        "depth",
+        not problems,
+        msg,
+        fmt(max_err),
+        f"<= {fmt(config.depth_tolerance)}",
+        "depth.png does not follow height.exr and the recorded range: re-bake; a tool that rewrote "
+        "depth.png may have rescaled, inverted or 8-bit quantised it",
+        rel,
+        max_err,
+        {"texels_over": n_bad, "out_of_range": out_of_range},
+    )
 
 
 def check_pack(asset: CheckedAsset, config: CheckConfig) -> CheckResult:
@@ -185,11 +221,22 @@ def check_pack(asset: CheckedAsset, config: CheckConfig) -> CheckResult:
     d_a = float(np.max(alpha)) * 65535.0
     worst = max(d_rgb, d_a)
     ok = worst <= 0.5
-    msg = (f"{rel}: RGB equals {asset.file_name('normal')} and A equals {asset.file_name('depth')}" if ok else
-           f"{rel}: differs from its sources by up to {d_rgb:.0f} (RGB vs {asset.file_name('normal')}) and "
-           f"{d_a:.0f} (A vs {asset.file_name('depth')}) 16-bit steps")
-    return make_result("pack", ok, msg, f"{worst:.0f} steps", "0 steps",
-                       "the packed texture is stale or was rebuilt separately: re-bake", rel, worst)
+    msg = (
+        f"{rel}: RGB equals {asset.file_name('normal')} and A equals {asset.file_name('depth')}"
+        if ok
+        else f"{rel}: differs from its sources by up to {d_rgb:.0f} (RGB vs {asset.file_name('normal')}) and "
+        f"{d_a:.0f} (A vs {asset.file_name('depth')}) 16-bit steps"
+    )
+    return make_result(
+        "pack",
+        ok,
+        msg,
+        f"{worst:.0f} steps",
+        "0 steps",
+        "the packed texture is stale or was rebuilt separately: re-bake",
+        rel,
+        worst,
+    )
 
 
 def check_normal_unit(asset: CheckedAsset, config: CheckConfig) -> list:
@@ -223,13 +270,24 @@ def check_normal_unit(asset: CheckedAsset, config: CheckConfig) -> list:
         msg = f"{rel}: all texels unit length within {fmt(worst)}"
         if bad:
             r, c = longest.where
-            msg = (f"{rel}: {bad} texel(s) are not unit length (worst | |n| - 1 | = {fmt(worst)} at row {r}, "
-                   f"column {c}, rgb {np.round(rgb_at_longest, 4).tolist()})")
-        results.append(make_result("normal_unit", bad == 0, msg, fmt(worst),
-                                   f"<= {fmt(config.normal_length_tolerance)}",
-                                   "the map was not normalised before encoding, was 8-bit quantised, resized or "
-                                   "blurred: re-bake; never resample a normal map without renormalising", rel, worst,
-                                   {"texels_over": bad}))
+            msg = (
+                f"{rel}: {bad} texel(s) are not unit length (worst | |n| - 1 | = {fmt(worst)} at row {r}, "
+                f"column {c}, rgb {np.round(rgb_at_longest, 4).tolist()})"
+            )
+        results.append(
+            make_result(
+                "normal_unit",
+                bad == 0,
+                msg,
+                fmt(worst),
+                f"<= {fmt(config.normal_length_tolerance)}",
+                "the map was not normalised before encoding, was 8-bit quantised, resized or "
+                "blurred: re-bake; never resample a normal map without renormalising",
+                rel,
+                worst,
+                {"texels_over": bad},
+            )
+        )
         zmin = lowest.value
         bad = bad_z
         fraction = bad / (w * h)
@@ -237,15 +295,29 @@ def check_normal_unit(asset: CheckedAsset, config: CheckConfig) -> list:
         msg = f"{rel}: every texel has z > {fmt(config.normal_min_z)} (min {fmt(zmin)})"
         if bad:
             r, c = lowest.where
-            msg = (f"{rel}: {bad} texel(s) ({fraction:.2%}) point into the surface (z <= {fmt(config.normal_min_z)}; "
-                   f"min z = {fmt(zmin)} at row {r}, column {c})")
+            msg = (
+                f"{rel}: {bad} texel(s) ({fraction:.2%}) point into the surface (z <= {fmt(config.normal_min_z)}; "
+                f"min z = {fmt(zmin)} at row {r}, column {c})"
+            )
         threshold = f"z > {fmt(config.normal_min_z)}" + (
-            f" on {1 - config.normal_z_max_fraction:.2%}" if config.normal_z_max_fraction else "")
-        results.append(make_result("normal_z", ok, msg, fmt(zmin), threshold,
-                                   "the blue channel is inverted or it is not a tangent-space map (object-space maps "
-                                   "have z < 0): re-bake; a few such texels are rays that hit the high-poly's far "
-                                   "side: shorten --front/--back or use a cage, or allow them with "
-                                   "normal_z_max_fraction", rel, zmin, {"texels_over": bad, "fraction": fraction}))
+            f" on {1 - config.normal_z_max_fraction:.2%}" if config.normal_z_max_fraction else ""
+        )
+        results.append(
+            make_result(
+                "normal_z",
+                ok,
+                msg,
+                fmt(zmin),
+                threshold,
+                "the blue channel is inverted or it is not a tangent-space map (object-space maps "
+                "have z < 0): re-bake; a few such texels are rays that hit the high-poly's far "
+                "side: shorten --front/--back or use a cage, or allow them with "
+                "normal_z_max_fraction",
+                rel,
+                zmin,
+                {"texels_over": bad, "fraction": fraction},
+            )
+        )
     return results
 
 
@@ -262,13 +334,22 @@ def check_coverage(asset: CheckedAsset, config: CheckConfig) -> CheckResult:
     if coverage < config.min_coverage:
         problems.append(f"covers {coverage:.1%} of the texels, below the minimum {config.min_coverage:.1%}")
     if stats["covered"] != n or stats["texels"] != total or abs(stats["coverage"] - coverage) > 0.5 / total:
-        problems.append(f"{MANIFEST} stats say {stats['covered']} of {stats['texels']} texels covered "
-                        f"({stats['coverage']}), the mask has {n} of {total}")
-    return make_result("coverage", not problems, f"{rel}: " + ("; ".join(problems) or f"covers {coverage:.1%}"),
-                       f"{coverage:.4f}", f">= {config.min_coverage}",
-                       "the UV charts use little of the texture: repack the low-poly's UVs (or let parallax "
-                       "unwrap with --unwrap force) or lower min_coverage for this asset", rel, coverage,
-                       {"covered": n, "texels": total})
+        problems.append(
+            f"{MANIFEST} stats say {stats['covered']} of {stats['texels']} texels covered "
+            f"({stats['coverage']}), the mask has {n} of {total}"
+        )
+    return make_result(
+        "coverage",
+        not problems,
+        f"{rel}: " + ("; ".join(problems) or f"covers {coverage:.1%}"),
+        f"{coverage:.4f}",
+        f">= {config.min_coverage}",
+        "the UV charts use little of the texture: repack the low-poly's UVs (or let parallax "
+        "unwrap with --unwrap force) or lower min_coverage for this asset",
+        rel,
+        coverage,
+        {"covered": n, "texels": total},
+    )
 
 
 def check_misses(asset: CheckedAsset, config: CheckConfig) -> CheckResult:
@@ -282,18 +363,26 @@ def check_misses(asset: CheckedAsset, config: CheckConfig) -> CheckResult:
     rate = n_miss / n_cov if n_cov else 0.0
     problems = []
     if rate > config.max_miss_rate:
-        problems.append(f"{n_miss} of {n_cov} covered texels missed the high-poly ({rate:.2%} > "
-                        f"{config.max_miss_rate:.2%})")
+        problems.append(
+            f"{n_miss} of {n_cov} covered texels missed the high-poly ({rate:.2%} > {config.max_miss_rate:.2%})"
+        )
     outside = int((missed & ~covered).sum())
     if outside:
         problems.append(f"{outside} miss texel(s) lie outside {asset.file_name('mask')}")
     if stats["misses"] != n_miss or abs(stats["miss_rate"] - rate) > 0.5 / max(n_cov, 1):
         problems.append(f"{MANIFEST} stats say {stats['misses']} misses ({stats['miss_rate']}), the map has {n_miss}")
-    return make_result("misses", not problems, f"{rel}: " + ("; ".join(problems) or f"miss rate {rate:.2%}"),
-                       f"{rate:.4f}", f"<= {config.max_miss_rate}",
-                       "rays did not reach the high-poly: raise --front/--back (ray distances), use a cage, "
-                       "or check that the high and low meshes are aligned and at the same scale", rel, rate,
-                       {"misses": n_miss, "covered": n_cov})
+    return make_result(
+        "misses",
+        not problems,
+        f"{rel}: " + ("; ".join(problems) or f"miss rate {rate:.2%}"),
+        f"{rate:.4f}",
+        f"<= {config.max_miss_rate}",
+        "rays did not reach the high-poly: raise --front/--back (ray distances), use a cage, "
+        "or check that the high and low meshes are aligned and at the same scale",
+        rel,
+        rate,
+        {"misses": n_miss, "covered": n_cov},
+    )
 
 
 def map_background(asset: CheckedAsset, key: str) -> tuple:
@@ -314,8 +403,13 @@ def map_background(asset: CheckedAsset, key: str) -> tuple:
     d0 = float(asset.need_manifest()["parallax"]["depth_of_zero_height"])
     d0 = float(np.rint(np.clip(d0, 0.0, 1.0) * 65535.0)) / 65535.0
     flat = np.array([0.5, 0.5, 1.0])
-    value = {"height": np.array([0.0]), "depth": np.array([d0]), "normal": flat, "normal_derived": flat,
-             "normal_depth": np.array([0.5, 0.5, 1.0, d0])}[key]
+    value = {
+        "height": np.array([0.0]),
+        "depth": np.array([d0]),
+        "normal": flat,
+        "normal_derived": flat,
+        "normal_depth": np.array([0.5, 0.5, 1.0, d0]),
+    }[key]
     tol = 0.0 if key == "height" else 1.01 * QUANTUM_16  # 0.5 rounds to either neighbouring code
     return value, tol
 
@@ -332,7 +426,7 @@ class PackedFlags:
 
     def put(self, r0: int, flags: np.ndarray) -> None:
         """Set rows ``r0 <= r < r0 + len(flags)`` from (rows, W) bool ``flags``."""
-        self.bits[r0:r0 + len(flags)] = np.packbits(flags, axis=1)
+        self.bits[r0 : r0 + len(flags)] = np.packbits(flags, axis=1)
 
     def rows(self, r0: int, r1: int) -> np.ndarray:
         """(r1 - r0, W) bool."""
@@ -376,12 +470,19 @@ def check_padding(asset: CheckedAsset, config: CheckConfig) -> list:
     covered texel are the whole image's, and a texel further away stays further in the band.
     """
     from scipy.ndimage import distance_transform_edt
+
     manifest = asset.need_manifest()
     pad = int(manifest["padding"])
     covered = asset.covered()
     if not covered.any():
-        return [make_result("padding", False, f"{asset.file_name('mask')}: no covered texels to pad from",
-                            file=asset.file_name("mask"))]
+        return [
+            make_result(
+                "padding",
+                False,
+                f"{asset.file_name('mask')}: no covered texels to pad from",
+                file=asset.file_name("mask"),
+            )
+        ]
     skipped, is_bg = {}, {}
     for key in PADDED_MAPS:
         try:
@@ -439,18 +540,33 @@ def check_padding(asset: CheckedAsset, config: CheckConfig) -> list:
         problems = []
         if f_unfilled > config.padding_max_unfilled:
             r, c = tally["first_unfilled"]
-            problems.append(f"{n_unfilled} of {n_band} texels within {pad} texels of a chart are not "
-                            f"padded ({f_unfilled:.1%}; first at row {r}, column {c})")
+            problems.append(
+                f"{n_unfilled} of {n_band} texels within {pad} texels of a chart are not "
+                f"padded ({f_unfilled:.1%}; first at row {r}, column {c})"
+            )
         if f_polluted > config.padding_max_unfilled:
             r, c = tally["first_polluted"]
-            problems.append(f"{n_polluted} of {n_beyond} texels beyond the padding are not the "
-                            f"background ({f_polluted:.1%}; first at row {r}, column {c})")
+            problems.append(
+                f"{n_polluted} of {n_beyond} texels beyond the padding are not the "
+                f"background ({f_polluted:.1%}; first at row {r}, column {c})"
+            )
         worst = max(f_unfilled, f_polluted)
-        msg = f"{rel}: " + ("; ".join(problems) or (f"{n_band} texels padded to {pad} texels" if pad else
-                                                    "no padding requested; background kept"))
-        results.append(make_result("padding", not problems, msg, f"{worst:.4f}", f"<= {config.padding_max_unfilled}",
-                                   "the map was not dilated (or was re-saved by a tool that cleared the "
-                                   "background): re-bake; mip-maps will bleed the background into chart edges",
-                                   rel, worst, {"unfilled": n_unfilled, "band": n_band,
-                                            "beyond_not_background": n_polluted, "beyond": n_beyond}))
+        msg = f"{rel}: " + (
+            "; ".join(problems)
+            or (f"{n_band} texels padded to {pad} texels" if pad else "no padding requested; background kept")
+        )
+        results.append(
+            make_result(
+                "padding",
+                not problems,
+                msg,
+                f"{worst:.4f}",
+                f"<= {config.padding_max_unfilled}",
+                "the map was not dilated (or was re-saved by a tool that cleared the "
+                "background): re-bake; mip-maps will bleed the background into chart edges",
+                rel,
+                worst,
+                {"unfilled": n_unfilled, "band": n_band, "beyond_not_background": n_polluted, "beyond": n_beyond},
+            )
+        )
     return results

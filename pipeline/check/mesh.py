@@ -26,8 +26,10 @@ def _mesh_arrays(asset):
 def check_glb_tangents(asset: CheckedAsset, config: CheckConfig) -> CheckResult:
     """Every primitive has a TANGENT attribute with unit xyz, xyz orthogonal to NORMAL, and |w| = 1."""
     rel = asset.file_name("mesh")
-    advice = ("the GLB's tangents are missing or broken: re-bake (parallax writes MikkTSpace tangents); "
-              "a tool that re-exported the GLB may have dropped or zeroed them")
+    advice = (
+        "the GLB's tangents are missing or broken: re-bake (parallax writes MikkTSpace tangents); "
+        "a tool that re-exported the GLB may have dropped or zeroed them"
+    )
     problems, worst = [], {"unit": 0.0, "ortho": 0.0, "w": 0.0}
     for prim in _mesh_arrays(asset):
         attrs, where = prim["attributes"], prim["where"]
@@ -46,25 +48,40 @@ def check_glb_tangents(asset: CheckedAsset, config: CheckConfig) -> CheckResult:
             ortho = np.abs((t[:, :3] * nrm).sum(axis=1)) / (tl * nl)
         ortho = np.where(np.isfinite(ortho), ortho, np.inf)
         werr = np.abs(np.abs(t[:, 3]) - 1.0)
-        for key, err, tol, what in (("unit", unit, config.tangent_unit_tolerance, "are not unit length"),
-                                    ("ortho", ortho, config.tangent_orthogonality_tolerance,
-                                     "are not orthogonal to NORMAL"),
-                                    ("w", werr, config.tangent_w_tolerance, "have |w| != 1")):
+        for key, err, tol, what in (
+            ("unit", unit, config.tangent_unit_tolerance, "are not unit length"),
+            ("ortho", ortho, config.tangent_orthogonality_tolerance, "are not orthogonal to NORMAL"),
+            ("w", werr, config.tangent_w_tolerance, "have |w| != 1"),
+        ):
             err = np.where(np.isfinite(err), err, np.inf)
             worst[key] = max(worst[key], float(err.max()))
             bad = int((err > tol).sum())
             if bad:
                 i = int(np.argmax(err))
-                problems.append(f"{where}: {bad} of {len(t)} tangents {what} (worst {fmt(float(err[i]))} at vertex "
-                                f"{i}: {np.round(t[i], 4).tolist()})")
-    msg = f"{rel}: " + ("; ".join(problems[:4]) or
-                         f"TANGENT unit (err {fmt(worst['unit'])}), orthogonal to NORMAL "
-                         f"(|cos| {fmt(worst['ortho'])}), |w| = 1")
+                problems.append(
+                    f"{where}: {bad} of {len(t)} tangents {what} (worst {fmt(float(err[i]))} at vertex "
+                    f"{i}: {np.round(t[i], 4).tolist()})"
+                )
+    msg = f"{rel}: " + (
+        "; ".join(problems[:4])
+        or f"TANGENT unit (err {fmt(worst['unit'])}), orthogonal to NORMAL (|cos| {fmt(worst['ortho'])}), |w| = 1"
+    )
     measured = f"|T|-1 {fmt(worst['unit'])}, T.N {fmt(worst['ortho'])}, |w|-1 {fmt(worst['w'])}"
-    threshold = (f"{fmt(config.tangent_unit_tolerance)}, {fmt(config.tangent_orthogonality_tolerance)}, "
-                 f"{fmt(config.tangent_w_tolerance)}")
-    return make_result("glb_tangents", not problems, msg, measured, threshold, advice, rel,
-                       max(worst.values()), {"worst": worst, "problems": problems})
+    threshold = (
+        f"{fmt(config.tangent_unit_tolerance)}, {fmt(config.tangent_orthogonality_tolerance)}, "
+        f"{fmt(config.tangent_w_tolerance)}"
+    )
+    return make_result(
+        "glb_tangents",
+        not problems,
+        msg,
+        measured,
+        threshold,
+        advice,
+        rel,
+        max(worst.values()),
+        {"worst": worst, "problems": problems},
+    )
 
 
 def check_glb_uvs(asset: CheckedAsset, config: CheckConfig) -> CheckResult:
@@ -84,12 +101,23 @@ def check_glb_uvs(asset: CheckedAsset, config: CheckConfig) -> CheckResult:
         lo, hi = min(lo, float(uv.min())), max(hi, float(uv.max()))
         bad = int(((uv < -tol) | (uv > 1 + tol)).any(axis=1).sum())
         if bad:
-            problems.append(f"{prim['where']}: {bad} of {len(uv)} UVs outside [0, 1] (range "
-                            f"[{fmt(float(uv.min()))}, {fmt(float(uv.max()))}])")
+            problems.append(
+                f"{prim['where']}: {bad} of {len(uv)} UVs outside [0, 1] (range "
+                f"[{fmt(float(uv.min()))}, {fmt(float(uv.max()))}])"
+            )
     msg = f"{rel}: " + ("; ".join(problems) or f"UVs within [{fmt(lo)}, {fmt(hi)}]")
-    return make_result("glb_uvs", not problems, msg, f"[{fmt(lo)}, {fmt(hi)}]", f"[0, 1] +- {fmt(tol)}",
-                       "UVs outside [0, 1] sample wrapped texels the bake never wrote: re-unwrap the low-poly "
-                       "(--unwrap force) or fix its UVs", rel, None, {"min": lo, "max": hi})
+    return make_result(
+        "glb_uvs",
+        not problems,
+        msg,
+        f"[{fmt(lo)}, {fmt(hi)}]",
+        f"[0, 1] +- {fmt(tol)}",
+        "UVs outside [0, 1] sample wrapped texels the bake never wrote: re-unwrap the low-poly "
+        "(--unwrap force) or fix its UVs",
+        rel,
+        None,
+        {"min": lo, "max": hi},
+    )
 
 
 def check_glb_tangents_regenerated(asset: CheckedAsset, config: CheckConfig) -> CheckResult:
@@ -107,8 +135,13 @@ def check_glb_tangents_regenerated(asset: CheckedAsset, config: CheckConfig) -> 
     try:
         prims = read_glb(asset.file_path("mesh"))
     except UserError as exc:
-        return make_result("glb_tangents_regenerated", False, f"{rel}: cannot be read ({one_line(exc.message)})",
-                           file=rel, advice="re-bake")
+        return make_result(
+            "glb_tangents_regenerated",
+            False,
+            f"{rel}: cannot be read ({one_line(exc.message)})",
+            file=rel,
+            advice="re-bake",
+        )
     worst_angle, w_bad, total, problems = 0.0, 0, 0, []
     for i, prim in enumerate(prims):
         attrs = _prim_attributes(prim)
@@ -117,8 +150,12 @@ def check_glb_tangents_regenerated(asset: CheckedAsset, config: CheckConfig) -> 
             problems.append(f"primitive {i} lacks {', '.join(k for k in needed if attrs.get(k) is None) or 'indices'}")
             continue
         stored = np.asarray(attrs["TANGENT"], np.float64)
-        mesh = generate_tangents(np.asarray(attrs["POSITION"], np.float64), np.asarray(attrs["NORMAL"], np.float64),
-                                 np.asarray(attrs["TEXCOORD_0"], np.float64), _prim_faces(prim))
+        mesh = generate_tangents(
+            np.asarray(attrs["POSITION"], np.float64),
+            np.asarray(attrs["NORMAL"], np.float64),
+            np.asarray(attrs["TEXCOORD_0"], np.float64),
+            _prim_faces(prim),
+        )
         regen = np.asarray(mesh.tangents, np.float64)
         src = getattr(mesh, "source_index", None)
         ref = stored[np.asarray(src, np.int64)] if src is not None else stored
@@ -126,7 +163,8 @@ def check_glb_tangents_regenerated(asset: CheckedAsset, config: CheckConfig) -> 
             problems.append(f"primitive {i}: {len(regen)} regenerated tangents for {len(ref)} vertices")
             continue
         cos = (ref[:, :3] * regen[:, :3]).sum(axis=1) / np.maximum(
-            np.linalg.norm(ref[:, :3], axis=1) * np.linalg.norm(regen[:, :3], axis=1), 1e-30)
+            np.linalg.norm(ref[:, :3], axis=1) * np.linalg.norm(regen[:, :3], axis=1), 1e-30
+        )
         angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
         angle = np.where(np.isfinite(angle), angle, 180.0)
         wrong_w = np.sign(ref[:, 3]) != np.sign(regen[:, 3])
@@ -136,25 +174,35 @@ def check_glb_tangents_regenerated(asset: CheckedAsset, config: CheckConfig) -> 
         n_bad = int((angle > config.tangent_max_angle_deg).sum())
         if n_bad:
             j = int(np.argmax(angle))
-            problems.append(f"primitive {i}: {n_bad} of {len(ref)} tangents differ from the regenerated ones by "
-                            f"more than {fmt(config.tangent_max_angle_deg)} deg (worst {angle[j]:.2f} deg at "
-                            f"vertex {j})")
+            problems.append(
+                f"primitive {i}: {n_bad} of {len(ref)} tangents differ from the regenerated ones by "
+                f"more than {fmt(config.tangent_max_angle_deg)} deg (worst {angle[j]:.2f} deg at "
+                f"vertex {j})"
+            )
         if wrong_w.any():
-            problems.append(f"primitive {i}: {int(wrong_w.sum())} of {len(ref)} tangents have the opposite "
-                            f"handedness w")
-    msg = f"{rel}: " + ("; ".join(problems[:4]) or
-                         f"{total} tangents agree with pipeline.tangents within {worst_angle:.3f} deg")
-    return make_result("glb_tangents_regenerated", not problems, msg, f"{worst_angle:.3f} deg",
-                       f"<= {fmt(config.tangent_max_angle_deg)} deg",
-                       "the stored tangent frame is not the MikkTSpace frame the normal map was baked in, so "
-                       "lighting will be wrong: re-bake, and do not let other tools recompute tangents", rel,
-                       worst_angle, {"vertices": total, "w_mismatch": w_bad})
+            problems.append(
+                f"primitive {i}: {int(wrong_w.sum())} of {len(ref)} tangents have the opposite handedness w"
+            )
+    msg = f"{rel}: " + (
+        "; ".join(problems[:4]) or f"{total} tangents agree with pipeline.tangents within {worst_angle:.3f} deg"
+    )
+    return make_result(
+        "glb_tangents_regenerated",
+        not problems,
+        msg,
+        f"{worst_angle:.3f} deg",
+        f"<= {fmt(config.tangent_max_angle_deg)} deg",
+        "the stored tangent frame is not the MikkTSpace frame the normal map was baked in, so "
+        "lighting will be wrong: re-bake, and do not let other tools recompute tangents",
+        rel,
+        worst_angle,
+        {"vertices": total, "w_mismatch": w_bad},
+    )
 
 
 def _prim_attributes(prim):
     """POSITION, NORMAL, TEXCOORD_0 (v up) and TANGENT of a ``pipeline.gltf.Primitive``."""
-    return {"POSITION": prim.positions, "NORMAL": prim.normals, "TEXCOORD_0": prim.uvs,
-            "TANGENT": prim.tangents}
+    return {"POSITION": prim.positions, "NORMAL": prim.normals, "TEXCOORD_0": prim.uvs, "TANGENT": prim.tangents}
 
 
 def _prim_faces(prim):
@@ -183,8 +231,11 @@ def check_glb_material(asset: CheckedAsset, config: CheckConfig) -> CheckResult:
         if not isinstance(extras, dict):
             problems.append("materials[0].extras.parallax is missing")
             extras = {}
-        for key, want in (("height_scale_uv", manifest["parallax"]["height_scale_uv"]),
-                          ("height_min", manifest["height"]["min"]), ("height_max", manifest["height"]["max"])):
+        for key, want in (
+            ("height_scale_uv", manifest["parallax"]["height_scale_uv"]),
+            ("height_min", manifest["height"]["min"]),
+            ("height_max", manifest["height"]["max"]),
+        ):
             got = extras.get(key)
             if not isinstance(got, (int, float)) or abs(got - want) > 1e-6 * max(1.0, abs(want)):
                 problems.append(f"extras.parallax.{key} is {got!r}, {MANIFEST} says {want!r}")
@@ -199,9 +250,16 @@ def check_glb_material(asset: CheckedAsset, config: CheckConfig) -> CheckResult:
             if problem:
                 problems.append(f"{label} {problem}")
     msg = f"{rel}: " + ("; ".join(problems) or "normal and depth textures and parallax extras match the asset")
-    return make_result("glb_material", not problems, msg, f"{len(problems)} problem(s)", "0",
-                       "the GLB is stale (from another bake) or was re-exported without parallax's material: "
-                       "re-bake", rel, len(problems))
+    return make_result(
+        "glb_material",
+        not problems,
+        msg,
+        f"{len(problems)} problem(s)",
+        "0",
+        "the GLB is stale (from another bake) or was re-exported without parallax's material: re-bake",
+        rel,
+        len(problems),
+    )
 
 
 def _depth_texture_index(extras, gltf):
@@ -228,6 +286,7 @@ def _depth_texture_index(extras, gltf):
 
 def _compare_embedded(asset, glb, tex_index, key, channels=slice(None)):
     from pipeline.asset.images import read_image_rows
+
     gltf = glb.gltf
     textures, images, views = gltf.get("textures") or [], gltf.get("images") or [], gltf.get("bufferViews") or []
     if isinstance(tex_index, str):
@@ -240,7 +299,7 @@ def _compare_embedded(asset, glb, tex_index, key, channels=slice(None)):
     try:
         view = views[images[src]["bufferView"]]
         start = view.get("byteOffset", 0)
-        data = memoryview(glb.binary)[start:start + view["byteLength"]]  # no copy of a large image
+        data = memoryview(glb.binary)[start : start + view["byteLength"]]  # no copy of a large image
     except (IndexError, KeyError, TypeError):
         return "points at a missing bufferView"
     if key in asset.broken:

@@ -48,8 +48,9 @@ def overall_exit_code(reports: Sequence[Any], strict: bool = False) -> int:
     return 2 if 2 in codes else 0
 
 
-def print_table(reports: Sequence[Any], title: str = "parallax check", file: IO[str] | None = None,
-                verbose: bool = False) -> None:
+def print_table(
+    reports: Sequence[Any], title: str = "parallax check", file: IO[str] | None = None, verbose: bool = False
+) -> None:
     """Print one table per report: check, result, measured, threshold, details, what to do.
 
     Parameters
@@ -68,8 +69,13 @@ def print_table(reports: Sequence[Any], title: str = "parallax check", file: IO[
 
     file = file or sys.stdout
     is_tty = hasattr(file, "isatty") and file.isatty()
-    console = Console(file=file, width=None if is_tty else 160, no_color=not is_tty and "FORCE_COLOR" not in os.environ,
-                      highlight=False, soft_wrap=False)
+    console = Console(
+        file=file,
+        width=None if is_tty else 160,
+        no_color=not is_tty and "FORCE_COLOR" not in os.environ,
+        highlight=False,
+        soft_wrap=False,
+    )
     for report in reports:
         table = Table(title=Text(f"{title}: {report.path}"), title_justify="left", show_lines=False, expand=False)
         table.add_column("check", no_wrap=True)
@@ -81,18 +87,28 @@ def print_table(reports: Sequence[Any], title: str = "parallax check", file: IO[
         for row in report.results:
             advice = row.advice if (verbose or row.status not in ("pass", "skip")) else ""
             # Text(), not str: rich would read "[normal.png]" in a label as markup
-            table.add_row(Text(row.label), Text(WORD[row.status], style=STYLE[row.status]), Text(row.measured),
-                          Text(row.threshold), Text(row.message), Text(advice))
+            table.add_row(
+                Text(row.label),
+                Text(WORD[row.status], style=STYLE[row.status]),
+                Text(row.measured),
+                Text(row.threshold),
+                Text(row.message),
+                Text(advice),
+            )
         console.print(table)
         counts = {s: report.count(s) for s in WORD} if hasattr(report, "count") else {}
         parts = ", ".join(f"{n} {s}" for s, n in counts.items() if n)
         verdict = {0: "OK", 1: "FAILED", 2: "COULD NOT RUN"}[report.exit_code]
-        console.print(Text(f"{verdict}: {parts} ({report.seconds:.2f} s)", style=STYLE["pass" if report.exit_code == 0
-                                                                                        else "fail"]))
+        console.print(
+            Text(
+                f"{verdict}: {parts} ({report.seconds:.2f} s)", style=STYLE["pass" if report.exit_code == 0 else "fail"]
+            )
+        )
 
 
-def report_document(reports: Sequence[Any], tool: str = "parallax check", config: Any = None,
-                    config_source: str | None = None) -> dict[str, Any]:
+def report_document(
+    reports: Sequence[Any], tool: str = "parallax check", config: Any = None, config_source: str | None = None
+) -> dict[str, Any]:
     """The JSON document: tool, version, config, summary and every report.
 
     Returns
@@ -100,8 +116,8 @@ def report_document(reports: Sequence[Any], tool: str = "parallax check", config
     dict
     """
     from pipeline import __version__
-    doc = {"tool": tool, "version": __version__, "summary": summary(reports),
-           "exit_code": overall_exit_code(reports)}
+
+    doc = {"tool": tool, "version": __version__, "summary": summary(reports), "exit_code": overall_exit_code(reports)}
     if config is not None:
         doc["config"] = config.to_dict()
         doc["config_source"] = config_source
@@ -126,28 +142,45 @@ def junit_tree(reports: Sequence[Any], tool: str = "parallax check") -> ET.Eleme
     total_time = 0.0
     for report in reports:
         rows = list(report.results)
-        counts = {"tests": len(rows), "failures": sum(r.status == "fail" for r in rows),
-                  "errors": sum(r.status == "error" for r in rows),
-                  "skipped": sum(r.status in ("warn", "skip") for r in rows)}
-        suite = ET.SubElement(root, "testsuite", name=str(report.path), time=f"{report.seconds:.3f}",
-                              **{k: str(v) for k, v in counts.items()})
+        counts = {
+            "tests": len(rows),
+            "failures": sum(r.status == "fail" for r in rows),
+            "errors": sum(r.status == "error" for r in rows),
+            "skipped": sum(r.status in ("warn", "skip") for r in rows),
+        }
+        suite = ET.SubElement(
+            root,
+            "testsuite",
+            name=str(report.path),
+            time=f"{report.seconds:.3f}",
+            **{k: str(v) for k, v in counts.items()},
+        )
         classname = f"{tool.replace(' ', '.')}.{os.path.basename(os.path.normpath(str(report.path))) or 'asset'}"
         for row in rows:
-            case = ET.SubElement(suite, "testcase", classname=classname, name=row.label,
-                                 time=f"{getattr(row, 'seconds', 0.0):.3f}")
+            case = ET.SubElement(
+                suite, "testcase", classname=classname, name=row.label, time=f"{getattr(row, 'seconds', 0.0):.3f}"
+            )
             advice = row.advice if row.status != "pass" else ""
-            text = "\n".join(x for x in (row.message,
-                                         f"measured: {row.measured}" if row.measured else "",
-                                         f"threshold: {row.threshold}" if row.threshold else "",
-                                         f"what to do: {advice}" if advice else "") if x)
+            text = "\n".join(
+                x
+                for x in (
+                    row.message,
+                    f"measured: {row.measured}" if row.measured else "",
+                    f"threshold: {row.threshold}" if row.threshold else "",
+                    f"what to do: {advice}" if advice else "",
+                )
+                if x
+            )
             if row.status == "fail":
                 ET.SubElement(case, "failure", message=row.message, type="CheckFailed").text = text
             elif row.status == "error":
-                ET.SubElement(case, "error", message=row.message,
-                              type="CheckError").text = text + "\n" + row.details.get("traceback", "")
+                ET.SubElement(case, "error", message=row.message, type="CheckError").text = (
+                    text + "\n" + row.details.get("traceback", "")
+                )
             elif row.status in ("warn", "skip"):
-                ET.SubElement(case, "skipped", message=f"{'warning' if row.status == 'warn' else 'skipped'}: "
-                                                       f"{row.message}")
+                ET.SubElement(
+                    case, "skipped", message=f"{'warning' if row.status == 'warn' else 'skipped'}: {row.message}"
+                )
             if row.status != "fail":
                 ET.SubElement(case, "system-out").text = text
         for k in totals:

@@ -59,10 +59,19 @@ class CheckResult:
 
     def to_dict(self) -> dict:
         """The row as JSON-serialisable values (non-finite numbers as strings)."""
-        return {"name": self.name, "label": self.label, "status": self.status, "file": self.file,
-                "message": self.message, "measured": self.measured, "value": jsonable(self.value),
-                "threshold": self.threshold, "advice": self.advice, "details": jsonable(self.details),
-                "seconds": round(self.seconds, 4)}
+        return {
+            "name": self.name,
+            "label": self.label,
+            "status": self.status,
+            "file": self.file,
+            "message": self.message,
+            "measured": self.measured,
+            "value": jsonable(self.value),
+            "threshold": self.threshold,
+            "advice": self.advice,
+            "details": jsonable(self.details),
+            "seconds": round(self.seconds, 4),
+        }
 
 
 @dataclass(frozen=True)
@@ -103,18 +112,31 @@ class AssetReport:
 
     def to_dict(self) -> dict:
         """The report as JSON-serialisable values."""
-        return {"path": self.path, "exit_code": self.exit_code, "seconds": round(self.seconds, 3),
-                "summary": {s: self.count(s) for s in STATUSES},
-                "results": [r.to_dict() for r in self.results]}
+        return {
+            "path": self.path,
+            "exit_code": self.exit_code,
+            "seconds": round(self.seconds, 3),
+            "summary": {s: self.count(s) for s in STATUSES},
+            "results": [r.to_dict() for r in self.results],
+        }
 
 
 class NotRun(Exception):
     """Raised inside a check when something it needs is missing: the check reports ``skip``."""
 
 
-def make_result(name: str, ok: bool, message: str, measured: str = "", threshold: str = "", advice: str = "",
-                file: Optional[str] = None, value: Optional[float] = None, details: Optional[dict] = None,
-                warn: bool = False) -> CheckResult:
+def make_result(
+    name: str,
+    ok: bool,
+    message: str,
+    measured: str = "",
+    threshold: str = "",
+    advice: str = "",
+    file: Optional[str] = None,
+    value: Optional[float] = None,
+    details: Optional[dict] = None,
+    warn: bool = False,
+) -> CheckResult:
     """A row that passes when ``ok``, else fails (or warns, with ``warn``).
 
     Parameters

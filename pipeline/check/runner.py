@@ -95,15 +95,25 @@ def run_check(fn: Callable, asset: CheckedAsset, config: CheckConfig, **kwargs: 
     except NotRun as exc:
         out = [CheckResult(check_name(fn), "skip", f"not run: {exc}")]
     except Exception as exc:  # a bug in a check must not hide the other checks' results
-        out = [CheckResult(check_name(fn), "error", f"{type(exc).__name__}: {exc}",
-                           advice="this is a bug in parallax check: please report it with the asset",
-                           details={"traceback": traceback.format_exc(limit=6)})]
+        out = [
+            CheckResult(
+                check_name(fn),
+                "error",
+                f"{type(exc).__name__}: {exc}",
+                advice="this is a bug in parallax check: please report it with the asset",
+                details={"traceback": traceback.format_exc(limit=6)},
+            )
+        ]
     share = (time.perf_counter() - start) / max(len(out), 1)
     return [dataclasses.replace(row, seconds=share) for row in out]
 
 
-def check_asset(folder: Union[str, os.PathLike], config: Optional[CheckConfig] = None,
-                extra: Sequence[Callable] = (), band_rows: Optional[int] = None) -> AssetReport:
+def check_asset(
+    folder: Union[str, os.PathLike],
+    config: Optional[CheckConfig] = None,
+    extra: Sequence[Callable] = (),
+    band_rows: Optional[int] = None,
+) -> AssetReport:
     """Run every check on a baked asset folder.
 
     Parameters
@@ -138,8 +148,7 @@ def check_asset(folder: Union[str, os.PathLike], config: Optional[CheckConfig] =
     checks = CHECKS
     results = run_check(checks[0], asset, config)
     if asset.manifest is None:
-        results += [CheckResult(check_name(fn), "skip", f"not run: {MANIFEST} could not be used")
-                    for fn in checks[1:]]
+        results += [CheckResult(check_name(fn), "skip", f"not run: {MANIFEST} could not be used") for fn in checks[1:]]
     else:
         for fn in tuple(checks[1:]) + tuple(extra):
             results += run_check(fn, asset, config)

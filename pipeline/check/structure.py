@@ -59,8 +59,9 @@ def _check_gltf_json(glb):
     gltf, problems = glb.gltf, glb.problems
     asset = gltf.get("asset")
     if not isinstance(asset, dict) or asset.get("version") != "2.0":
-        problems.append(f"asset.version is {None if not isinstance(asset, dict) else asset.get('version')!r}, "
-                        "not '2.0'")
+        problems.append(
+            f"asset.version is {None if not isinstance(asset, dict) else asset.get('version')!r}, not '2.0'"
+        )
     buffers = _list(gltf, "buffers", problems)
     views = _list(gltf, "bufferViews", problems)
     accessors = _list(gltf, "accessors", problems)
@@ -141,8 +142,13 @@ def _check_gltf_json(glb):
     for i, mat in enumerate(materials):
         for key in ("normalTexture", "occlusionTexture", "emissiveTexture"):
             if key in mat:
-                _ref(mat[key].get("index") if isinstance(mat[key], dict) else None, textures, "texture",
-                     f"materials[{i}].{key}", problems)
+                _ref(
+                    mat[key].get("index") if isinstance(mat[key], dict) else None,
+                    textures,
+                    "texture",
+                    f"materials[{i}].{key}",
+                    problems,
+                )
     for i, tex in enumerate(textures):
         if "source" in tex:
             _ref(tex["source"], images, "image", f"textures[{i}]", problems)
@@ -170,8 +176,10 @@ def _check_primitive(glb, where, prim, accessors, materials):
         want = ATTRIBUTE_TYPES.get(name)
         if want and (acc.get("type") != want or acc.get("componentType") != 5126):
             if not (name == "TEXCOORD_0" and acc.get("type") == "VEC2" and acc.get("normalized")):
-                problems.append(f"{where}.attributes.{name} is {acc.get('type')}/{acc.get('componentType')}, "
-                                f"expected {want}/5126 (float)")
+                problems.append(
+                    f"{where}.attributes.{name} is {acc.get('type')}/{acc.get('componentType')}, "
+                    f"expected {want}/5126 (float)"
+                )
         counts[name] = acc.get("count")
     if len(set(counts.values())) > 1:
         problems.append(f"{where} attributes have different counts: {counts}")
@@ -220,8 +228,13 @@ def glb_primitives(glb: GlbContainer) -> list:
                 if arr is not None:
                     attrs[name] = arr
             idx = glb.accessor(prim["indices"]) if isinstance(prim.get("indices"), int) else None
-            out.append({"where": f"meshes[{m}].primitives[{p}]", "attributes": attrs,
-                        "indices": None if idx is None else idx[:, 0].astype(np.int64)})
+            out.append(
+                {
+                    "where": f"meshes[{m}].primitives[{p}]",
+                    "attributes": attrs,
+                    "indices": None if idx is None else idx[:, 0].astype(np.int64),
+                }
+            )
     return out
 
 
@@ -234,8 +247,15 @@ def check_glb_structure(asset: CheckedAsset, config: CheckConfig) -> CheckResult
         asset.broken["mesh"] = glb.problems[0]
     shown = "; ".join(glb.problems[:5]) + (f"; and {len(glb.problems) - 5} more" if len(glb.problems) > 5 else "")
     msg = f"{rel}: " + (shown if not ok else f"valid glTF 2.0 container ({glb.size} bytes)")
-    return make_result("glb_structure", ok, msg, f"{len(glb.problems)} problem(s)", "0",
-                       "the GLB is corrupt or was rewritten by a tool that broke it: re-bake, or load it in a "
-                       "glTF viewer to see what the other tool changed", rel, len(glb.problems),
-                       {"problems": glb.problems})
-
+    return make_result(
+        "glb_structure",
+        ok,
+        msg,
+        f"{len(glb.problems)} problem(s)",
+        "0",
+        "the GLB is corrupt or was rewritten by a tool that broke it: re-bake, or load it in a "
+        "glTF viewer to see what the other tool changed",
+        rel,
+        len(glb.problems),
+        {"problems": glb.problems},
+    )

@@ -38,16 +38,22 @@ def find_gltf_validator() -> tuple:
     candidates = []
     if os.environ.get("PARALLAX_GLTF_VALIDATOR"):
         candidates.append(Path(os.environ["PARALLAX_GLTF_VALIDATOR"]))
-    candidates += [GLTF_VALIDATOR_CACHE / "node_modules" / "gltf-validator",
-                   REPO_ROOT / "tools" / "node_modules" / "gltf-validator",
-                   Path.cwd() / "tools" / "node_modules" / "gltf-validator"]
+    candidates += [
+        GLTF_VALIDATOR_CACHE / "node_modules" / "gltf-validator",
+        REPO_ROOT / "tools" / "node_modules" / "gltf-validator",
+        Path.cwd() / "tools" / "node_modules" / "gltf-validator",
+    ]
     for path in candidates:
         if (path / "package.json").is_file():
             return node, str(path)
     if node:
         try:
-            out = subprocess.run([node, "-e", "console.log(require.resolve('gltf-validator'))"],
-                                 capture_output=True, text=True, timeout=30)
+            out = subprocess.run(
+                [node, "-e", "console.log(require.resolve('gltf-validator'))"],
+                capture_output=True,
+                text=True,
+                timeout=30,
+            )
             if out.returncode == 0 and out.stdout.strip():
                 return node, str(Path(out.stdout.strip()).parent)
         except (OSError, subprocess.SubprocessError):
@@ -81,8 +87,12 @@ def install_gltf_validator(timeout: float = 180) -> str:
     if not pkg.exists():
         pkg.write_text('{"name": "parallax-node-tools", "private": true}\n')
     try:
-        out = subprocess.run([npm, "install", "--no-audit", "--no-fund", "--prefix", str(GLTF_VALIDATOR_CACHE),
-                              GLTF_VALIDATOR_PACKAGE], capture_output=True, text=True, timeout=timeout)
+        out = subprocess.run(
+            [npm, "install", "--no-audit", "--no-fund", "--prefix", str(GLTF_VALIDATOR_CACHE), GLTF_VALIDATOR_PACKAGE],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
     except (OSError, subprocess.SubprocessError) as exc:
         raise RuntimeError(f"npm install failed ({one_line(exc)})") from None
     path = GLTF_VALIDATOR_CACHE / "node_modules" / "gltf-validator"
@@ -127,13 +137,15 @@ def run_gltf_validator(path: Union[str, os.PathLike], node: str, package: str, t
     RuntimeError
         The validator printed no report.
     """
-    out = subprocess.run([node, "-e", _VALIDATE_JS, package, str(path)], capture_output=True, text=True,
-                         timeout=timeout)
+    out = subprocess.run(
+        [node, "-e", _VALIDATE_JS, package, str(path)], capture_output=True, text=True, timeout=timeout
+    )
     try:
         return json.loads(out.stdout.strip().splitlines()[-1])
     except (json.JSONDecodeError, IndexError):
-        raise RuntimeError(f"glTF-Validator did not report (exit {out.returncode}: "
-                           f"{one_line(out.stderr)[-300:]})") from None
+        raise RuntimeError(
+            f"glTF-Validator did not report (exit {out.returncode}: {one_line(out.stderr)[-300:]})"
+        ) from None
 
 
 def check_gltf_validator(asset: CheckedAsset, config: CheckConfig) -> CheckResult:
@@ -149,24 +161,50 @@ def check_gltf_validator(asset: CheckedAsset, config: CheckConfig) -> CheckResul
         raise NotRun(f"{rel} is missing")
     required = config.gltf_validator == "require"
     node, package = find_gltf_validator()
-    advice = ("install Node.js (the check runs `npm install gltf-validator` into ~/.cache/parallax/node), "
-              "or set gltf_validator = 'off'")
+    advice = (
+        "install Node.js (the check runs `npm install gltf-validator` into ~/.cache/parallax/node), "
+        "or set gltf_validator = 'off'"
+    )
     if not node:
-        return make_result(name, False, f"{rel}: skipped: node not found", "not run", "0 errors", advice, rel,
-                           warn=not required)
+        return make_result(
+            name, False, f"{rel}: skipped: node not found", "not run", "0 errors", advice, rel, warn=not required
+        )
     if not package and config.gltf_validator_install:
         try:
             package = install_gltf_validator()
         except RuntimeError as exc:
-            return make_result(name, False, f"{rel}: skipped: gltf-validator is not installed and {exc}", "not run",
-                               "0 errors", advice, rel, warn=not required)
+            return make_result(
+                name,
+                False,
+                f"{rel}: skipped: gltf-validator is not installed and {exc}",
+                "not run",
+                "0 errors",
+                advice,
+                rel,
+                warn=not required,
+            )
     if not package:
-        return make_result(name, False, f"{rel}: skipped: gltf-validator is not installed", "not run", "0 errors",
-                           advice, rel, warn=not required)
+        return make_result(
+            name,
+            False,
+            f"{rel}: skipped: gltf-validator is not installed",
+            "not run",
+            "0 errors",
+            advice,
+            rel,
+            warn=not required,
+        )
     report = run_gltf_validator(path, node, package)
     if "exception" in report:
-        return make_result(name, False, f"{rel}: glTF-Validator cannot read it ({one_line(report['exception'])})",
-                           "unreadable", "0 errors", "the file is not glTF at all: re-bake", rel)
+        return make_result(
+            name,
+            False,
+            f"{rel}: glTF-Validator cannot read it ({one_line(report['exception'])})",
+            "unreadable",
+            "0 errors",
+            "the file is not glTF at all: re-bake",
+            rel,
+        )
     issues = report["issues"]
     msgs = issues.get("messages", [])
     errors = [m for m in msgs if m.get("severity") == 0]
@@ -176,12 +214,18 @@ def check_gltf_validator(asset: CheckedAsset, config: CheckConfig) -> CheckResul
     if len(failing) > 4:
         shown += f"; and {len(failing) - 4} more"
     ver = report.get("version", "?")
-    msg = (f"{rel}: glTF-Validator {ver}: {len(errors)} error(s), {len(warnings)} warning(s)"
-           + (f": {shown}" if failing else ""))
-    return make_result(name, not failing, msg, f"{len(errors)} errors, {len(warnings)} warnings",
-                       "0 errors" + (", 0 warnings" if config.gltf_validator_fail_on_warnings else ""),
-                       "fix what the validator names (https://github.khronos.org/glTF-Validator/ explains each "
-                       "code); a GLB edited by another tool may have broken accessors", rel, len(failing),
-                       {"version": ver, "errors": len(errors), "warnings": len(warnings),
-                    "messages": msgs[:50]})
-
+    msg = f"{rel}: glTF-Validator {ver}: {len(errors)} error(s), {len(warnings)} warning(s)" + (
+        f": {shown}" if failing else ""
+    )
+    return make_result(
+        name,
+        not failing,
+        msg,
+        f"{len(errors)} errors, {len(warnings)} warnings",
+        "0 errors" + (", 0 warnings" if config.gltf_validator_fail_on_warnings else ""),
+        "fix what the validator names (https://github.khronos.org/glTF-Validator/ explains each "
+        "code); a GLB edited by another tool may have broken accessors",
+        rel,
+        len(failing),
+        {"version": ver, "errors": len(errors), "warnings": len(warnings), "messages": msgs[:50]},
+    )

@@ -17,7 +17,7 @@ from pipeline.export.source import AssetSource, write_png_u16
 
 ENGINE = "bevy"
 
-SNIPPET = '''// Written by `parallax export --engine bevy`: the material of {name} (docs/ENGINES.md).
+SNIPPET = """// Written by `parallax export --engine bevy`: the material of {name} (docs/ENGINES.md).
 // Cargo: bevy = {{ version = "0.16", features = ["ktx2"] }} (KTX2 loading); the mesh needs tangents
 // (the GLB has them: load it with GltfLoaderSettings {{ load_materials: empty, .. }} or replace
 // its material with this one).
@@ -44,7 +44,7 @@ pub fn {ident}_material(asset_server: &AssetServer) -> StandardMaterial {{
         ..default()
     }}
 }}
-'''
+"""
 
 
 def write(asset: AssetSource, out: str, *, min_layers: int = 8, max_layers: int = 32, refine_steps: int = 5) -> dict:
@@ -58,9 +58,21 @@ def write(asset: AssetSource, out: str, *, min_layers: int = 8, max_layers: int 
     ident = "".join(c if c.isalnum() else "_" for c in name.lower()).strip("_") or "asset"
     if ident[0].isdigit():
         ident = "asset_" + ident
-    settings = {"parallax_depth_scale": asset.height_scale_uv, "max_parallax_layer_count": float(max_layers),
-                "parallax_mapping_method": f"Relief {{ max_steps: {int(refine_steps)} }}"}
+    settings = {
+        "parallax_depth_scale": asset.height_scale_uv,
+        "max_parallax_layer_count": float(max_layers),
+        "parallax_mapping_method": f"Relief {{ max_steps: {int(refine_steps)} }}",
+    }
     with open(os.path.join(out, rust), "w", encoding="utf-8") as f:
-        f.write(SNIPPET.format(name=name, ident=ident, scale=asset.height_scale_uv, max_layers=float(max_layers),
-                               refine=int(refine_steps), normal=normal, depth=depth))
+        f.write(
+            SNIPPET.format(
+                name=name,
+                ident=ident,
+                scale=asset.height_scale_uv,
+                max_layers=float(max_layers),
+                refine=int(refine_steps),
+                normal=normal,
+                depth=depth,
+            )
+        )
     return {"files": {normal: "png16", depth: "ktx2", glb: "glb", rust: "rust"}, "settings": settings}

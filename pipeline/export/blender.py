@@ -117,9 +117,22 @@ def write(asset: AssetSource, out: str, *, subdivision_levels: int = 6) -> dict:
     depth, glb, script = f"{name}_depth.png", f"{name}.glb", f"{name}_blender.py"
     asset.copy("depth", os.path.join(out, depth))
     asset.copy("mesh", os.path.join(out, glb))
-    settings = {"Scale": asset.height_range, "Midlevel": 1.0 - asset.depth_of_zero_height,
-                "displacement_method": "BOTH", "subdivision_levels": int(subdivision_levels)}
+    settings = {
+        "Scale": asset.height_range,
+        "Midlevel": 1.0 - asset.depth_of_zero_height,
+        "displacement_method": "BOTH",
+        "subdivision_levels": int(subdivision_levels),
+    }
     with open(os.path.join(out, script), "w", encoding="utf-8") as f:
-        f.write(SCRIPT.format(name=name, script=script, glb=glb, depth=depth, scale=settings["Scale"],
-                              midlevel=settings["Midlevel"], levels=int(subdivision_levels)))
+        f.write(
+            SCRIPT.format(
+                name=name,
+                script=script,
+                glb=glb,
+                depth=depth,
+                scale=settings["Scale"],
+                midlevel=settings["Midlevel"],
+                levels=int(subdivision_levels),
+            )
+        )
     return {"files": {depth: "png16", glb: "glb", script: "python"}, "settings": settings}

@@ -27,16 +27,39 @@ def heightmap_scale(height_scale_uv: float) -> float:
 
 def _import_file(res_path: str, normal_map: bool) -> str:
     # compress/mode 0 = lossless; normal_map 1 = enable (RGTC/BC5-style decode, +Y as authored)
-    return "\n".join([
-        "[remap]", "", 'importer="texture"', 'type="CompressedTexture2D"', "", "[deps]", "",
-        f'source_file="{res_path}"', "", "[params]", "",
-        "compress/mode=0", "compress/high_quality=false", "compress/lossy_quality=0.7",
-        "compress/hdr_compression=1", f"compress/normal_map={1 if normal_map else 2}",
-        "compress/channel_pack=0", "mipmaps/generate=true", "mipmaps/limit=-1", "roughness/mode=0",
-        'roughness/src_normal=""', "process/fix_alpha_border=true", "process/premult_alpha=false",
-        "process/normal_map_invert_y=false", "process/hdr_as_srgb=false",
-        "process/hdr_clamp_exposure=false", "process/size_limit=0", "detect_3d/compress_to=0", "",
-    ])
+    return "\n".join(
+        [
+            "[remap]",
+            "",
+            'importer="texture"',
+            'type="CompressedTexture2D"',
+            "",
+            "[deps]",
+            "",
+            f'source_file="{res_path}"',
+            "",
+            "[params]",
+            "",
+            "compress/mode=0",
+            "compress/high_quality=false",
+            "compress/lossy_quality=0.7",
+            "compress/hdr_compression=1",
+            f"compress/normal_map={1 if normal_map else 2}",
+            "compress/channel_pack=0",
+            "mipmaps/generate=true",
+            "mipmaps/limit=-1",
+            "roughness/mode=0",
+            'roughness/src_normal=""',
+            "process/fix_alpha_border=true",
+            "process/premult_alpha=false",
+            "process/normal_map_invert_y=false",
+            "process/hdr_as_srgb=false",
+            "process/hdr_clamp_exposure=false",
+            "process/size_limit=0",
+            "detect_3d/compress_to=0",
+            "",
+        ]
+    )
 
 
 def write(asset: AssetSource, out: str, *, min_layers: int = 8, max_layers: int = 32) -> dict:
@@ -58,13 +81,19 @@ def write(asset: AssetSource, out: str, *, min_layers: int = 8, max_layers: int 
     for file, is_normal in ((normal, True), (depth, False)):
         with open(os.path.join(out, file + ".import"), "w", encoding="utf-8") as f:
             f.write(_import_file(f"{res_dir}/{file}", is_normal))
-    settings = {"heightmap_scale": heightmap_scale(asset.height_scale_uv), "heightmap_flip_texture": True,
-                "heightmap_deep_parallax": True, "heightmap_min_layers": int(min_layers),
-                "heightmap_max_layers": int(max_layers)}
+    settings = {
+        "heightmap_scale": heightmap_scale(asset.height_scale_uv),
+        "heightmap_flip_texture": True,
+        "heightmap_deep_parallax": True,
+        "heightmap_min_layers": int(min_layers),
+        "heightmap_max_layers": int(max_layers),
+    }
     lines = [
-        '[gd_resource type="StandardMaterial3D" load_steps=3 format=3]', "",
+        '[gd_resource type="StandardMaterial3D" load_steps=3 format=3]',
+        "",
         f'[ext_resource type="Texture2D" path="{res_dir}/{normal}" id="1_normal"]',
-        f'[ext_resource type="Texture2D" path="{res_dir}/{depth}" id="2_depth"]', "",
+        f'[ext_resource type="Texture2D" path="{res_dir}/{depth}" id="2_depth"]',
+        "",
         "[resource]",
         f'resource_name = "{name}"',
         "albedo_color = Color(0.8, 0.8, 0.8, 1)",
@@ -80,10 +109,19 @@ def write(asset: AssetSource, out: str, *, min_layers: int = 8, max_layers: int 
         "heightmap_flip_tangent = false",
         "heightmap_flip_binormal = false",
         "heightmap_flip_texture = true",
-        'heightmap_texture = ExtResource("2_depth")', "",
+        'heightmap_texture = ExtResource("2_depth")',
+        "",
     ]
     with open(os.path.join(out, f"{name}.tres"), "w", encoding="utf-8") as f:
         f.write("\n".join(lines))
-    return {"files": {f"{name}.tres": "tres", normal: "png16", depth: "exr", glb: "glb",
-                      normal + ".import": "text", depth + ".import": "text"},
-            "settings": settings}
+    return {
+        "files": {
+            f"{name}.tres": "tres",
+            normal: "png16",
+            depth: "exr",
+            glb: "glb",
+            normal + ".import": "text",
+            depth + ".import": "text",
+        },
+        "settings": settings,
+    }

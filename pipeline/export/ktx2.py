@@ -32,7 +32,7 @@ KHR_DF_MODEL_RGBSDA = 1
 KHR_DF_PRIMARIES_BT709 = 1
 KHR_DF_TRANSFER_LINEAR = 1
 KHR_DF_CHANNEL_R = 0
-HEADER_BYTES = 12 + 9 * 4 + 4 * 4 + 2 * 8   # identifier, header, index: 80
+HEADER_BYTES = 12 + 9 * 4 + 4 * 4 + 2 * 8  # identifier, header, index: 80
 WRITER = "parallax-bake pipeline/export/ktx2.py"
 
 
@@ -62,11 +62,25 @@ def _dfd() -> bytes:
     block_size = 24 + 16 * samples
     block = struct.pack(
         "<IHHBBBBBBBBBBBBBBBB",
-        0,                                   # vendorId 0 (Khronos) | descriptorType 0 (basic) << 17
-        2, block_size,                       # versionNumber 2 (KDF 1.3), descriptorBlockSize
-        KHR_DF_MODEL_RGBSDA, KHR_DF_PRIMARIES_BT709, KHR_DF_TRANSFER_LINEAR, 0,  # flags 0: straight alpha
-        0, 0, 0, 0,                          # texelBlockDimension - 1: a 1 x 1 x 1 x 1 block
-        2, 0, 0, 0, 0, 0, 0, 0,              # bytesPlane0 = 2, the rest 0
+        0,  # vendorId 0 (Khronos) | descriptorType 0 (basic) << 17
+        2,
+        block_size,  # versionNumber 2 (KDF 1.3), descriptorBlockSize
+        KHR_DF_MODEL_RGBSDA,
+        KHR_DF_PRIMARIES_BT709,
+        KHR_DF_TRANSFER_LINEAR,
+        0,  # flags 0: straight alpha
+        0,
+        0,
+        0,
+        0,  # texelBlockDimension - 1: a 1 x 1 x 1 x 1 block
+        2,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,  # bytesPlane0 = 2, the rest 0
     )
     sample = struct.pack("<HBBBBBBII", 0, 16 - 1, KHR_DF_CHANNEL_R, 0, 0, 0, 0, 0, 65535)
     body = block + sample
@@ -169,8 +183,8 @@ def parse(data: bytes) -> Ktx2:
         off, length, ulength = struct.unpack_from("<3Q", data, HEADER_BYTES + 24 * i)
         if off % 4 or off + length > len(data) or length != ulength:
             raise ValueError(f"level {i}: bad offset / length")
-        levels.append(bytes(data[off:off + length]))
-    total, = struct.unpack_from("<I", data, dfd_off)
+        levels.append(bytes(data[off : off + length]))
+    (total,) = struct.unpack_from("<I", data, dfd_off)
     if total != dfd_len:
         raise ValueError("dfdTotalSize disagrees with dfdByteLength")
     word0, version, block_size = struct.unpack_from("<IHH", data, dfd_off + 4)
@@ -179,18 +193,36 @@ def parse(data: bytes) -> Ktx2:
     samples = []
     for s in range((block_size - 24) // 16):
         bit_off, bit_len, channel, _p0, _p1, _p2, _p3, lower, upper = struct.unpack_from(
-            "<HBBBBBBII", data, dfd_off + 4 + 24 + 16 * s)
+            "<HBBBBBBII", data, dfd_off + 4 + 24 + 16 * s
+        )
         samples.append((bit_off, bit_len + 1, channel & 0x0F, lower, upper))
     kvd, cursor = {}, kvd_off
     while cursor < kvd_off + kvd_len:
-        length, = struct.unpack_from("<I", data, cursor)
-        key, _, value = bytes(data[cursor + 4:cursor + 4 + length]).partition(b"\0")
+        (length,) = struct.unpack_from("<I", data, cursor)
+        key, _, value = bytes(data[cursor + 4 : cursor + 4 + length]).partition(b"\0")
         kvd[key.decode("utf-8")] = value.rstrip(b"\0").decode("utf-8")
         cursor += 4 + length
         cursor += -cursor % 4
-    return Ktx2(vk_format=header[0], type_size=header[1], width=header[2], height=header[3], depth=header[4],
-                layers=header[5], faces=header[6], supercompression=header[8], levels=levels,
-                dfd={"descriptor": word0, "version": version, "block_size": block_size, "model": model,
-                     "primaries": primaries, "transfer": transfer, "flags": flags,
-                     "bytes_plane0": bytes_plane0, "samples": samples},
-                kvd=kvd)
+    return Ktx2(
+        vk_format=header[0],
+        type_size=header[1],
+        width=header[2],
+        height=header[3],
+        depth=header[4],
+        layers=header[5],
+        faces=header[6],
+        supercompression=header[8],
+        levels=levels,
+        dfd={
+            "descriptor": word0,
+            "version": version,
+            "block_size": block_size,
+            "model": model,
+            "primaries": primaries,
+            "transfer": transfer,
+            "flags": flags,
+            "bytes_plane0": bytes_plane0,
+            "samples": samples,
+        },
+        kvd=kvd,
+    )

@@ -36,15 +36,38 @@ TECHNIQUES = {
     "cone": ["USE_CONE"],
 }
 #: the desktop viewer's RenderSettings defaults (viewer/settings.py), which `parallax render` uses
-SETTINGS = {"min_layers": 8, "max_layers": 32, "refine_steps": 5, "light_polar_deg": 50.0,
-            "light_azimuth_deg": 30.0, "light_distance": 3.0, "ambient": 0.12, "specular": 0.35,
-            "shininess": 48.0, "search_anisotropy": 1.0, "cone_steps": 32, "cone_refine_steps": 8,
-            "cone_tolerance": 0.5, "cone_skip": 8.0, "shadow_strength": 0.85, "shadow_samples": 16,
-            "shadow_softness_deg": 4.0, "lod_fade_start": 3.0, "lod_fade_end": 5.0}
+SETTINGS = {
+    "min_layers": 8,
+    "max_layers": 32,
+    "refine_steps": 5,
+    "light_polar_deg": 50.0,
+    "light_azimuth_deg": 30.0,
+    "light_distance": 3.0,
+    "ambient": 0.12,
+    "specular": 0.35,
+    "shininess": 48.0,
+    "search_anisotropy": 1.0,
+    "cone_steps": 32,
+    "cone_refine_steps": 8,
+    "cone_tolerance": 0.5,
+    "cone_skip": 8.0,
+    "shadow_strength": 0.85,
+    "shadow_samples": 16,
+    "shadow_softness_deg": 4.0,
+    "lod_fade_start": 3.0,
+    "lod_fade_end": 5.0,
+}
 BACKGROUND = (0.08, 0.08, 0.09)  # viewer/renderer.py BACKGROUND (display values)
-DEFAULT_ALBEDO = 0.75            # viewer/maps.py: sRGB grey of an asset without a colour texture
-FRAGMENT_LIBRARY = ("common/color.glsl", "common/tbn.glsl", "common/lighting.glsl", "parallax.glsl",
-                    "lod.glsl", "shadow.glsl", "web/parallax_fragment.glsl")
+DEFAULT_ALBEDO = 0.75  # viewer/maps.py: sRGB grey of an asset without a colour texture
+FRAGMENT_LIBRARY = (
+    "common/color.glsl",
+    "common/tbn.glsl",
+    "common/lighting.glsl",
+    "parallax.glsl",
+    "lod.glsl",
+    "shadow.glsl",
+    "web/parallax_fragment.glsl",
+)
 VERTEX_LIBRARY = ("common/tbn.glsl", "web/parallax_vertex.glsl")
 _INCLUDE = re.compile(r'^\s*#\s*include\s+"[^"]+"\s*$', re.M)
 
@@ -56,8 +79,10 @@ def shader_dir() -> Path:
 
 def three_dir() -> Path:
     """three.js's ``build/`` folder: ``PARALLAX_THREE_DIR`` or tools/node_modules/three/build."""
-    return Path(os.environ.get("PARALLAX_THREE_DIR") or
-                Path(__file__).resolve().parents[2] / "tools" / "node_modules" / "three" / "build")
+    return Path(
+        os.environ.get("PARALLAX_THREE_DIR")
+        or Path(__file__).resolve().parents[2] / "tools" / "node_modules" / "three" / "build"
+    )
 
 
 def glsl_library(files: Sequence[str]) -> str:
@@ -84,8 +109,12 @@ def three_import_map() -> dict:
         raise UserError("three.module.js does not import './three.core.js': unknown three.js layout", module_path)
     module = module.replace("'./three.core.js'", "'three/core'")
     url = "data:text/javascript;base64,"
-    return {"imports": {"three": url + base64.b64encode(module.encode("utf-8")).decode("ascii"),
-                        "three/core": url + base64.b64encode(core_path.read_bytes()).decode("ascii")}}
+    return {
+        "imports": {
+            "three": url + base64.b64encode(module.encode("utf-8")).decode("ascii"),
+            "three/core": url + base64.b64encode(core_path.read_bytes()).decode("ascii"),
+        }
+    }
 
 
 def three_version() -> str:
@@ -108,8 +137,9 @@ def mip_levels(pixels: np.ndarray, mipmaps: bool = True) -> list:
     out = []
     while True:
         h, w = level.shape[:2]
-        out.append({"width": int(w), "height": int(h),
-                    "data": base64.b64encode(level.astype("<f2").tobytes()).decode("ascii")})
+        out.append(
+            {"width": int(w), "height": int(h), "data": base64.b64encode(level.astype("<f2").tobytes()).decode("ascii")}
+        )
         if not mipmaps or (h == 1 and w == 1):
             return out
         nh, nw = max(h // 2, 1), max(w // 2, 1)
@@ -150,11 +180,20 @@ def page_data(asset: AssetSource) -> dict:
         "depth": {"channels": 1, "repeat": False, "levels": mip_levels(depth[:, :, None])},
         "cone": {"channels": 2, "repeat": False, "levels": mip_levels(cone_pixels(asset, depth), mipmaps=False)},
     }
-    return {"name": asset.name, "glb": glb, "textures": textures, "height_scale": asset.height_scale_uv,
-            "reference_depth": asset.depth_of_zero_height,
-            "green_sign": 1.0, "settings": SETTINGS, "background": list(BACKGROUND),
-            "techniques": TECHNIQUES, "default_technique": "pom", "three_version": three_version(),
-            "glsl": {"vertex": glsl_library(VERTEX_LIBRARY), "fragment": glsl_library(FRAGMENT_LIBRARY)}}
+    return {
+        "name": asset.name,
+        "glb": glb,
+        "textures": textures,
+        "height_scale": asset.height_scale_uv,
+        "reference_depth": asset.depth_of_zero_height,
+        "green_sign": 1.0,
+        "settings": SETTINGS,
+        "background": list(BACKGROUND),
+        "techniques": TECHNIQUES,
+        "default_technique": "pom",
+        "three_version": three_version(),
+        "glsl": {"vertex": glsl_library(VERTEX_LIBRARY), "fragment": glsl_library(FRAGMENT_LIBRARY)},
+    }
 
 
 def write(asset: AssetSource, out: str) -> dict:
@@ -171,5 +210,11 @@ def write(asset: AssetSource, out: str) -> dict:
     name = f"{asset.name}.html"
     with open(os.path.join(out, name), "w", encoding="utf-8") as f:
         f.write(html)
-    return {"files": {name: "html"}, "settings": {"three": data["three_version"], "height_scale": asset.height_scale_uv,
-                                                  "techniques": list(TECHNIQUES)}}
+    return {
+        "files": {name: "html"},
+        "settings": {
+            "three": data["three_version"],
+            "height_scale": asset.height_scale_uv,
+            "techniques": list(TECHNIQUES),
+        },
+    }

@@ -23,8 +23,9 @@ import numpy as np
 from pipeline.export.source import AssetSource, write_png_u16
 
 ENGINE = "unreal"
-POM_FUNCTION = ("/Engine/Functions/Engine_MaterialFunctions01/Texturing/"
-                "ParallaxOcclusionMapping.ParallaxOcclusionMapping")
+POM_FUNCTION = (
+    "/Engine/Functions/Engine_MaterialFunctions01/Texturing/ParallaxOcclusionMapping.ParallaxOcclusionMapping"
+)
 
 SCRIPT = '''"""Unreal Editor script written by parallax export: import {name} and build its POM material.
 
@@ -146,12 +147,24 @@ def write(asset: AssetSource, out: str, *, min_layers: int = 8, max_layers: int 
     write_png_u16(os.path.join(out, normal), asset.normal_dx_u16())
     write_png_u16(os.path.join(out, height), np.uint16(65535) - asset.depth_u16)
     asset.copy("mesh", os.path.join(out, glb))
-    settings = {"HeightRatio": height_ratio(asset.height_scale_uv),
-                "ReferencePlane": reference_plane(asset.depth_of_zero_height),
-                "MinSteps": int(min_layers), "MaxSteps": int(max_layers)}
-    text = SCRIPT.format(name=name, script=script, mesh=glb, normal=normal, height=height,
-                         height_ratio=settings["HeightRatio"], reference_plane=settings["ReferencePlane"],
-                         min_steps=settings["MinSteps"], max_steps=settings["MaxSteps"], pom=POM_FUNCTION)
+    settings = {
+        "HeightRatio": height_ratio(asset.height_scale_uv),
+        "ReferencePlane": reference_plane(asset.depth_of_zero_height),
+        "MinSteps": int(min_layers),
+        "MaxSteps": int(max_layers),
+    }
+    text = SCRIPT.format(
+        name=name,
+        script=script,
+        mesh=glb,
+        normal=normal,
+        height=height,
+        height_ratio=settings["HeightRatio"],
+        reference_plane=settings["ReferencePlane"],
+        min_steps=settings["MinSteps"],
+        max_steps=settings["MaxSteps"],
+        pom=POM_FUNCTION,
+    )
     with open(os.path.join(out, script), "w", encoding="utf-8") as f:
         f.write(text)
     return {"files": {normal: "png16", height: "png16", glb: "glb", script: "python"}, "settings": settings}

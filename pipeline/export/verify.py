@@ -134,8 +134,13 @@ def _check_settings(asset: AssetSource, engine: str, folder: str, files: dict) -
         out.append(("_HeightPoMAmplitude", _close(cm, unity.hdrp_amplitude_cm(asset.height_range)), f"{cm:.6g} cm"))
     elif engine == "unreal":
         tree = ast.parse(read(f"{name}_unreal.py"))
-        consts = {t.id: node.value.value for node in tree.body if isinstance(node, ast.Assign)
-                  for t in node.targets if isinstance(t, ast.Name) and isinstance(node.value, ast.Constant)}
+        consts = {
+            t.id: node.value.value
+            for node in tree.body
+            if isinstance(node, ast.Assign)
+            for t in node.targets
+            if isinstance(t, ast.Name) and isinstance(node.value, ast.Constant)
+        }
         ratio, plane = consts.get("HEIGHT_RATIO"), consts.get("REFERENCE_PLANE")
         out.append(("HeightRatio", _close(ratio, unreal.height_ratio(s)), f"{ratio}"))
         out.append(("ReferencePlane", _close(plane, unreal.reference_plane(asset.depth_of_zero_height)), f"{plane}"))
@@ -147,10 +152,20 @@ def _check_settings(asset: AssetSource, engine: str, folder: str, files: dict) -
         out.append(("parallax_depth_scale", _close(got, s, 1e-6), f"{got}"))
     elif engine == "blender":
         tree = ast.parse(read(f"{name}_blender.py"))
-        consts = {t.id: node.value.value for node in tree.body if isinstance(node, ast.Assign)
-                  for t in node.targets if isinstance(t, ast.Name) and isinstance(node.value, ast.Constant)}
-        out.append(("Displacement Scale", _close(consts.get("DISPLACEMENT_SCALE"), asset.height_range),
-                    f"{consts.get('DISPLACEMENT_SCALE')} object units"))
+        consts = {
+            t.id: node.value.value
+            for node in tree.body
+            if isinstance(node, ast.Assign)
+            for t in node.targets
+            if isinstance(t, ast.Name) and isinstance(node.value, ast.Constant)
+        }
+        out.append(
+            (
+                "Displacement Scale",
+                _close(consts.get("DISPLACEMENT_SCALE"), asset.height_range),
+                f"{consts.get('DISPLACEMENT_SCALE')} object units",
+            )
+        )
         midlevel = consts.get("DISPLACEMENT_MIDLEVEL")
         out.append(("Displacement Midlevel", _close(midlevel, 1.0 - asset.depth_of_zero_height), f"{midlevel}"))
     return out
@@ -195,7 +210,8 @@ def verify(asset_folder: str | os.PathLike, exports: Sequence[EngineExport]) -> 
 def table(findings: Sequence[Finding]) -> str:
     """Plain-text table: engine, file / value, kind, ok, detail."""
     rows = [("engine", "file / value", "kind", "ok", "detail")] + [
-        (f.engine, f.file, f.kind, "ok" if f.ok else "FAIL", f.detail) for f in findings]
+        (f.engine, f.file, f.kind, "ok" if f.ok else "FAIL", f.detail) for f in findings
+    ]
     widths = [max(len(r[i]) for r in rows) for i in range(4)]
     lines = ["  ".join(r[i].ljust(widths[i]) for i in range(4)) + "  " + r[4] for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths) + "  " + "-" * 6)

@@ -68,8 +68,12 @@ def descending_sides(depth: np.ndarray, tile: bool = True) -> np.ndarray:
         the height field only through such a side, from this texel's column into the neighbour's.
     """
     if tile:
-        neighbours = (np.roll(depth, -1, axis=1), np.roll(depth, 1, axis=1),
-                      np.roll(depth, -1, axis=0), np.roll(depth, 1, axis=0))
+        neighbours = (
+            np.roll(depth, -1, axis=1),
+            np.roll(depth, 1, axis=1),
+            np.roll(depth, -1, axis=0),
+            np.roll(depth, 1, axis=0),
+        )
     else:
         p = np.pad(depth, 1, mode="edge")
         neighbours = (p[1:-1, 2:], p[1:-1, :-2], p[2:, 1:-1], p[:-2, 1:-1])
@@ -112,8 +116,7 @@ def _side_pyramid(depth, sides):
         cols.append(stacked.shape[1])
         pieces.append(stacked.ravel())
         start += stacked.size
-    return (np.concatenate(pieces), np.array(offsets, np.int64), np.array(rows, np.int64),
-            np.array(cols, np.int64))
+    return (np.concatenate(pieces), np.array(offsets, np.int64), np.array(rows, np.int64), np.array(cols, np.int64))
 
 
 def _distance_tables(h, w):
@@ -123,8 +126,12 @@ def _distance_tables(h, w):
     a_r = np.arange(2 * h + 2, dtype=np.float64)
     a_c = np.arange(2 * w + 2, dtype=np.float64)
     # a +-column side is |dc| + 1/2 columns across and max(|dr| - 1/2, 0) rows along; rows alike
-    return (((a_c + 0.5) / w) ** 2, (np.maximum(a_r - 0.5, 0.0) / h) ** 2,
-            ((a_r + 0.5) / h) ** 2, (np.maximum(a_c - 0.5, 0.0) / w) ** 2)
+    return (
+        ((a_c + 0.5) / w) ** 2,
+        (np.maximum(a_r - 0.5, 0.0) / h) ** 2,
+        ((a_r + 0.5) / h) ** 2,
+        (np.maximum(a_c - 0.5, 0.0) / w) ** 2,
+    )
 
 
 def _kernel():
@@ -178,8 +185,21 @@ def relaxed_cone_map(depth: np.ndarray, *, tile: bool = True, max_ratio: float =
     starts = range(0, h, _BAND_ROWS)
 
     def run(r0):
-        band(depth, sides, pyramid, offsets, rows, cols, bool(tile), float(max_ratio), _PRUNE_SLACK, r0,
-             min(h, r0 + _BAND_ROWS), *tables, out)
+        band(
+            depth,
+            sides,
+            pyramid,
+            offsets,
+            rows,
+            cols,
+            bool(tile),
+            float(max_ratio),
+            _PRUNE_SLACK,
+            r0,
+            min(h, r0 + _BAND_ROWS),
+            *tables,
+            out,
+        )
 
     threads = min(_threads(), len(starts))
     if threads > 1:

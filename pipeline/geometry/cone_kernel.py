@@ -29,8 +29,9 @@ def side_ratio(depth, sides, ds, dr, dc, rm, cm, c_across, c_along, r_across, r_
     # branch-free up to the final test (the outcomes are data-dependent and mispredict)
     by_column = (((s & 1) != 0) & (dc >= 0)) | (((s & 2) != 0) & (dc <= 0))
     by_row = (((s & 4) != 0) & (dr >= 0)) | (((s & 8) != 0) & (dr <= 0))
-    dist2 = min(c_across[adc] + c_along[adr] if by_column else np.inf,
-                r_along[adc] + r_across[adr] if by_row else np.inf)
+    dist2 = min(
+        c_across[adc] + c_along[adr] if by_column else np.inf, r_along[adc] + r_across[adr] if by_row else np.inf
+    )
     if (gap > 0.0) & (dist2 < limit * (gap * gap)):
         return math.sqrt(dist2) / gap
     return np.inf
@@ -80,8 +81,24 @@ def block_key(pyramid, offsets, cols, level, i, j, kr, kc, rs, cs, ds, h, w):
 
 
 @njit
-def band(depth, sides, pyramid, offsets, rows, cols, tile, max_ratio, slack, r_start, r_stop,
-         c_across, c_along, r_across, r_along, out):
+def band(
+    depth,
+    sides,
+    pyramid,
+    offsets,
+    rows,
+    cols,
+    tile,
+    max_ratio,
+    slack,
+    r_start,
+    r_stop,
+    c_across,
+    c_along,
+    r_across,
+    r_along,
+    out,
+):
     """Relaxed cone ratios (float64) of the texels in rows [r_start, r_stop) into ``out``."""
     h, w = depth.shape
     top = offsets.size - 1
@@ -119,8 +136,9 @@ def band(depth, sides, pyramid, offsets, rows, cols, tile, max_ratio, slack, r_s
                 else:
                     ok, ra, ca = (arg_ok[cs] and rs > r_start), arg_r[cs], arg_c[cs]
                 if ok:
-                    q = side_ratio(depth, sides, ds, ra - rs, ca - cs, ra % h, ca % w,
-                                   c_across, c_along, r_across, r_along, np.inf)
+                    q = side_ratio(
+                        depth, sides, ds, ra - rs, ca - cs, ra % h, ca % w, c_across, c_along, r_across, r_along, np.inf
+                    )
                     if q < best:
                         best, found, best_r, best_c = q, True, ra, ca
             limit = best * best * slack
@@ -177,8 +195,9 @@ def band(depth, sides, pyramid, offsets, rows, cols, tile, max_ratio, slack, r_s
                             if cm >= w:
                                 break
                             dr, dc = rm + kr * h - rs, cm + kc * w - cs
-                            q = side_ratio(depth, sides, ds, dr, dc, rm, cm, c_across, c_along, r_across, r_along,
-                                           limit)
+                            q = side_ratio(
+                                depth, sides, ds, dr, dc, rm, cm, c_across, c_along, r_across, r_along, limit
+                            )
                             if q < best:
                                 best, found, best_r, best_c = q, True, rs + dr, cs + dc
                                 limit = best * best * slack

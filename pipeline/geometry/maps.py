@@ -173,8 +173,13 @@ def height_to_depth(height: np.ndarray, h_min: float, h_max: float) -> np.ndarra
     return np.clip((h_max - np.asarray(height, dtype=np.float64)) / span, 0.0, 1.0).astype(np.float32)
 
 
-def derived_normals(height: np.ndarray, scale_u: np.ndarray, scale_v: np.ndarray, mask: np.ndarray | None = None,
-                    map_shape: tuple[int, int] | None = None) -> np.ndarray:
+def derived_normals(
+    height: np.ndarray,
+    scale_u: np.ndarray,
+    scale_v: np.ndarray,
+    mask: np.ndarray | None = None,
+    map_shape: tuple[int, int] | None = None,
+) -> np.ndarray:
     """Tangent-space normals of the displaced surface ``P + height * N`` from a height map.
 
     Central differences of the height map, converted from per-texel to per-object-unit slopes
@@ -254,8 +259,13 @@ def uv_per_object_unit(positions: np.ndarray, uvs: np.ndarray, faces: np.ndarray
     p = np.asarray(positions, dtype=np.float64)[faces]
     t = np.asarray(uvs, dtype=np.float64)[faces]
     area3 = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum()
-    area2 = 0.5 * np.abs((t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
-                         - (t[:, 1, 1] - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0])).sum()
+    area2 = (
+        0.5
+        * np.abs(
+            (t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
+            - (t[:, 1, 1] - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0])
+        ).sum()
+    )
     return float(np.sqrt(area2 / area3)) if area3 > 0 else 0.0
 
 

@@ -26,11 +26,11 @@ The decision for each texel depends on the full map only (never on tiles or thre
 
 import numpy as np
 
-FENCE = 0.5    # candidates lie beyond the robust range widened by this fraction of it each side
-K_MAD = 2.5    # local threshold for thin regions, robust standard deviations (1.4826 MAD)
-FLOOR = 0.25   # plus this fraction of the robust range (flat windows have MAD 0)
-RADIUS = 2     # local window half-size, texels
-STEP = 0.5     # a region's boundary step counts as a cliff above this fraction of its deviation
+FENCE = 0.5  # candidates lie beyond the robust range widened by this fraction of it each side
+K_MAD = 2.5  # local threshold for thin regions, robust standard deviations (1.4826 MAD)
+FLOOR = 0.25  # plus this fraction of the robust range (flat windows have MAD 0)
+RADIUS = 2  # local window half-size, texels
+STEP = 0.5  # a region's boundary step counts as a cliff above this fraction of its deviation
 MIN_NEIGHBOURS = 4  # fewer hit texels in the window: the local test abstains
 
 
@@ -55,8 +55,15 @@ def robust_range(height: np.ndarray, valid: np.ndarray, q: float = 0.1) -> tuple
     return float(lo), float(hi)
 
 
-def stray_hits(height: np.ndarray, valid: np.ndarray, fence: float = FENCE, k_mad: float = K_MAD,
-               floor: float = FLOOR, radius: int = RADIUS, step: float = STEP) -> tuple[np.ndarray, dict]:
+def stray_hits(
+    height: np.ndarray,
+    valid: np.ndarray,
+    fence: float = FENCE,
+    k_mad: float = K_MAD,
+    floor: float = FLOOR,
+    radius: int = RADIUS,
+    step: float = STEP,
+) -> tuple[np.ndarray, dict]:
     """Texels whose hits are stray (see the module docstring for the rule).
 
     Parameters
@@ -87,8 +94,14 @@ def stray_hits(height: np.ndarray, valid: np.ndarray, fence: float = FENCE, k_ma
     spread = hi - lo
     if spread <= 0:  # a flat map: measure against the largest height instead
         spread = float(np.abs(height[valid]).max()) if valid.any() else 0.0
-    info = {"candidates": 0, "rejected_local": 0, "rejected_regions": 0, "regions": 0,
-            "fence": [lo - fence * spread, hi + fence * spread], "robust_range": [lo, hi]}
+    info = {
+        "candidates": 0,
+        "rejected_local": 0,
+        "rejected_regions": 0,
+        "regions": 0,
+        "fence": [lo - fence * spread, hi + fence * spread],
+        "robust_range": [lo, hi],
+    }
     if spread <= 0:
         return rejected, info
     cand = valid & ((height < lo - fence * spread) | (height > hi + fence * spread))
@@ -148,8 +161,9 @@ def stray_hits(height: np.ndarray, valid: np.ndarray, fence: float = FENCE, k_ma
             lab = labels[a_r, a_c][pair]
             jump = np.abs(height[a_r, a_c][pair].astype(np.float64) - height[b_r, b_c][pair])
             steps_all += np.bincount(lab, minlength=n_regions + 1)
-            steps_big += np.bincount(lab, weights=(jump > step * deviation[lab]).astype(np.float64),
-                                     minlength=n_regions + 1)
+            steps_big += np.bincount(
+                lab, weights=(jump > step * deviation[lab]).astype(np.float64), minlength=n_regions + 1
+            )
     cliff = (steps_big > 0.5 * steps_all) | (steps_all == 0)
     cliff[0] = False
     by_region = cliff[labels] & cand

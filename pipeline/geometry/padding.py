@@ -45,8 +45,9 @@ def _default_threads() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def feature_transform(source: np.ndarray, fill: np.ndarray | None = None, radius: int = -1,
-                      threads: int | None = None) -> np.ndarray:
+def feature_transform(
+    source: np.ndarray, fill: np.ndarray | None = None, radius: int = -1, threads: int | None = None
+) -> np.ndarray:
     """The nearest ``source`` texel of every texel, as SciPy's feature transform finds it.
 
     Parameters
@@ -92,8 +93,9 @@ def feature_transform(source: np.ndarray, fill: np.ndarray | None = None, radius
     return near
 
 
-def nearest_source(source: np.ndarray, padding: int, fill: np.ndarray, threads: int | None = None
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def nearest_source(
+    source: np.ndarray, padding: int, fill: np.ndarray, threads: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """For every texel to fill, the flat index of its nearest source texel.
 
     One Euclidean feature transform of the source texels gives every texel its nearest source;

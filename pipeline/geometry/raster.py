@@ -52,8 +52,14 @@ def _barycentric_planes(tri):
     return planes, ok
 
 
-def rasterize(uv_triangles: np.ndarray, width: int, height: int, row_range: tuple[int, int] | None = None,
-              max_samples: int = 1 << 23, kernel=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def rasterize(
+    uv_triangles: np.ndarray,
+    width: int,
+    height: int,
+    row_range: tuple[int, int] | None = None,
+    max_samples: int = 1 << 23,
+    kernel=None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Find the triangle and barycentric coordinates of every covered sample centre.
 
     Parameters
@@ -107,8 +113,14 @@ def rasterize(uv_triangles: np.ndarray, width: int, height: int, row_range: tupl
     xr = np.clip(np.floor(hi), -1, width - 1)
     n = np.where(flat_out, 0, np.maximum(xr - xl + 1, 0)).astype(np.int64)
     keep = n > 0
-    span_face, span_y, a, rest, xl, n = (span_face[keep], span_y[keep], a[keep], rest[keep],
-                                         xl[keep].astype(np.int64), n[keep])
+    span_face, span_y, a, rest, xl, n = (
+        span_face[keep],
+        span_y[keep],
+        a[keep],
+        rest[keep],
+        xl[keep].astype(np.int64),
+        n[keep],
+    )
 
     # ---- samples, in batches of whole spans, scattered into a dense tile ------------------
     base_index = r0 * width
@@ -116,9 +128,20 @@ def rasterize(uv_triangles: np.ndarray, width: int, height: int, row_range: tupl
     owner = np.full(size, -1, dtype=np.int64)
     dense_bary = np.zeros((size, 3), dtype=np.float32)
     if kernel is not None:
-        kernel.fill_spans(span_face, span_y, xl, n, a[:, 1].astype(np.float32), a[:, 2].astype(np.float32),
-                          (rest[:, 1] + 0.0).astype(np.float32), (rest[:, 2] + 0.0).astype(np.float32),
-                          r0, width, owner, dense_bary)
+        kernel.fill_spans(
+            span_face,
+            span_y,
+            xl,
+            n,
+            a[:, 1].astype(np.float32),
+            a[:, 2].astype(np.float32),
+            (rest[:, 1] + 0.0).astype(np.float32),
+            (rest[:, 2] + 0.0).astype(np.float32),
+            r0,
+            width,
+            owner,
+            dense_bary,
+        )
         local = np.flatnonzero(owner >= 0)
         return local + base_index, owner[local], dense_bary[local]
     csum = np.cumsum(n)

@@ -173,10 +173,12 @@ def generate_tangents(positions: np.ndarray, normals: np.ndarray, uvs: np.ndarra
     # Each corner is linked to a node per (vertex, other end, sign) of its two edges through the
     # vertex; corners meeting at a node share an edge, so components of this graph are the groups.
     positive = corner_sign > 0
-    edge_keys = np.concatenate([
-        (corner_vertex * n_verts + corner_next) * 2 + positive,
-        (corner_vertex * n_verts + corner_prev) * 2 + positive,
-    ])
+    edge_keys = np.concatenate(
+        [
+            (corner_vertex * n_verts + corner_next) * 2 + positive,
+            (corner_vertex * n_verts + corner_prev) * 2 + positive,
+        ]
+    )
     _, edge_node = np.unique(edge_keys, return_inverse=True)
     n_corners = 3 * n_faces
     n_nodes = n_corners + int(edge_node.max(initial=-1)) + 1
@@ -209,8 +211,7 @@ def generate_tangents(positions: np.ndarray, normals: np.ndarray, uvs: np.ndarra
     weight = np.where(has_edges & (ft.sign[corner_face] != 0), weight, 0.0)
     out_of_corner = group_out[group]
     n_out = len(source_index)
-    tangent_sum = np.stack(
-        [np.bincount(out_of_corner, weight * t_c[:, i], minlength=n_out) for i in range(3)], axis=1)
+    tangent_sum = np.stack([np.bincount(out_of_corner, weight * t_c[:, i], minlength=n_out) for i in range(3)], axis=1)
 
     # --- Gram-Schmidt against the vertex normal, unit length, fallback where nothing is left ----
     n_out_normals = unit_n[source_index]
@@ -235,6 +236,7 @@ def generate_tangents(positions: np.ndarray, normals: np.ndarray, uvs: np.ndarra
 
 
 # --- helpers --------------------------------------------------------------------------------------
+
 
 def _check_arrays(positions, uvs, faces):
     positions = np.asarray(positions)
@@ -284,7 +286,7 @@ def _corner_signs(face_sign, corner_vertex, n_verts):
     """
     has_pos = np.bincount(corner_vertex, face_sign > 0, minlength=n_verts) > 0
     has_neg = np.bincount(corner_vertex, face_sign < 0, minlength=n_verts) > 0
-    preference = has_pos.astype(np.float64) - has_neg                  # +1, -1, or 0 (both / none)
+    preference = has_pos.astype(np.float64) - has_neg  # +1, -1, or 0 (both / none)
     face_vote = preference[corner_vertex].reshape(-1, 3).sum(axis=1)
     degenerate = face_sign.reshape(-1, 3)[:, 0] == 0
     vote = np.bincount(corner_vertex, np.repeat(np.where(degenerate, face_vote, 0.0), 3), minlength=n_verts)
@@ -301,11 +303,14 @@ def _frame_normals(positions, normals, faces):
     unit = np.zeros_like(positions)
     unit[good] = normals[good] / length[good, None]
     if not good.all():
-        face_n = np.cross(positions[faces[:, 1]] - positions[faces[:, 0]],
-                          positions[faces[:, 2]] - positions[faces[:, 0]])
+        face_n = np.cross(
+            positions[faces[:, 1]] - positions[faces[:, 0]], positions[faces[:, 2]] - positions[faces[:, 0]]
+        )
         face_n[~np.isfinite(face_n).all(axis=1)] = 0.0
-        summed = np.stack([np.bincount(faces.reshape(-1), np.repeat(face_n[:, i], 3), minlength=len(positions))
-                           for i in range(3)], axis=1)
+        summed = np.stack(
+            [np.bincount(faces.reshape(-1), np.repeat(face_n[:, i], 3), minlength=len(positions)) for i in range(3)],
+            axis=1,
+        )
         fill = _normalized(summed[~good])
         fill[~(np.linalg.norm(fill, axis=1) > 0)] = (0.0, 0.0, 1.0)
         unit[~good] = fill

@@ -19,8 +19,17 @@ def bake_once(tmp_path_factory, name="cube", **options):
 
         root = tmp_path_factory.mktemp(f"baked-{name}")
         low = scaled_cube_obj(root)
-        cfg = BakeConfig(high=str(mesh_file("bumpy-cube.obj")), low=str(low), out=str(root / "asset"),
-                         resolution=128, padding=8, front=2.5, back=0.5, quiet=True, **options)
+        cfg = BakeConfig(
+            high=str(mesh_file("bumpy-cube.obj")),
+            low=str(low),
+            out=str(root / "asset"),
+            resolution=128,
+            padding=8,
+            front=2.5,
+            back=0.5,
+            quiet=True,
+            **options,
+        )
         bake(cfg)
         _BAKED[key] = root / "asset"
     return _BAKED[key]

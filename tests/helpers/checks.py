@@ -44,16 +44,21 @@ def edit_glb(path, edit):
     """Rewrite a GLB through ``edit(gltf_json_dict, bin_bytearray)`` (in place), re-packing the chunks."""
     data = path.read_bytes()
     jlen = struct.unpack_from("<I", data, 12)[0]
-    doc = json.loads(data[20:20 + jlen])
+    doc = json.loads(data[20 : 20 + jlen])
     blen = struct.unpack_from("<I", data, 20 + jlen)[0]
-    binary = bytearray(data[28 + jlen:28 + jlen + blen])
+    binary = bytearray(data[28 + jlen : 28 + jlen + blen])
     edit(doc, binary)
     j = json.dumps(doc).encode()
     j += b" " * (-len(j) % 4)
     binary += b"\0" * (-len(binary) % 4)
     total = 12 + 8 + len(j) + 8 + len(binary)
-    path.write_bytes(struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<II", len(j), 0x4E4F534A) + j
-                     + struct.pack("<II", len(binary), 0x004E4942) + bytes(binary))
+    path.write_bytes(
+        struct.pack("<4sII", b"glTF", 2, total)
+        + struct.pack("<II", len(j), 0x4E4F534A)
+        + j
+        + struct.pack("<II", len(binary), 0x004E4942)
+        + bytes(binary)
+    )
 
 
 def attribute_view(doc, binary, name):
@@ -76,9 +81,9 @@ def glb_path(folder):
 
 def validator_available():
     from pipeline.check.validator import find_gltf_validator
+
     node, package = find_gltf_validator()
     return bool(node and package)
-
 
 
 def embed_maps(folder, normal="normal.png", depth="depth.png"):
@@ -87,6 +92,7 @@ def embed_maps(folder, normal="normal.png", depth="depth.png"):
     import tempfile
 
     from pipeline.asset.gltf import read_glb, write_glb
+
     path = glb_path(folder)
     prim = read_glb(path)[0]
     mat = dict(prim.material)
@@ -95,8 +101,17 @@ def embed_maps(folder, normal="normal.png", depth="depth.png"):
     with tempfile.TemporaryDirectory() as tmp:
         write_png(Path(tmp) / "pack.png", pack, 16)
         png = (Path(tmp) / "pack.png").read_bytes()
-    write_glb(path, prim.positions, prim.normals, prim.uvs, prim.tangents, prim.faces,
-              images={"normal_depth": png}, material=mat, name=manifest(folder)["name"])
+    write_glb(
+        path,
+        prim.positions,
+        prim.normals,
+        prim.uvs,
+        prim.tangents,
+        prim.faces,
+        images={"normal_depth": png},
+        material=mat,
+        name=manifest(folder)["name"],
+    )
     rehash(folder, "mesh")
 
 
@@ -109,7 +124,6 @@ def rewrite_normals(folder, fn):
     write_png(folder / "normal_depth.png", pack, 16)
     rehash(folder, "normal", "normal_depth")
     embed_maps(folder)
-
 
 
 def point_file(folder, key, rel):

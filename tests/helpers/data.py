@@ -29,8 +29,7 @@ def data_file(*parts: str) -> Path:
     """
     path = DATA.joinpath(*parts)
     if not path.is_file():
-        pytest.fail(f"{path}: test data file missing (tests/data/SOURCES.md lists what belongs there)",
-                    pytrace=False)
+        pytest.fail(f"{path}: test data file missing (tests/data/SOURCES.md lists what belongs there)", pytrace=False)
     return path
 
 

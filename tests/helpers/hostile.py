@@ -108,19 +108,28 @@ def stage_leftovers(parent):
 
 def cli_process(argv, cwd=None, prelude="", env=None):
     """Start ``parallax ARGV`` in a subprocess; ``prelude`` is Python run first (e.g. a patch)."""
-    code = (f"import sys\nsys.path.insert(0, {str(ROOT)!r})\n{prelude}\n"
-            "from parallax.cli import main\nsys.exit(main(sys.argv[1:]))\n")
+    code = (
+        f"import sys\nsys.path.insert(0, {str(ROOT)!r})\n{prelude}\n"
+        "from parallax.cli import main\nsys.exit(main(sys.argv[1:]))\n"
+    )
     full_env = dict(os.environ, **(env or {}))
-    return subprocess.Popen([sys.executable, "-c", code, *map(str, argv)], cwd=cwd, env=full_env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-c", code, *map(str, argv)],
+        cwd=cwd,
+        env=full_env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def mount_tmpfs(target, options):
     """``mount -t tmpfs -o OPTIONS tmpfs TARGET``; False when this machine does not allow it."""
     Path(target).mkdir(parents=True, exist_ok=True)
     try:
-        done = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(target)],
-                              capture_output=True, timeout=20)
+        done = subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(target)], capture_output=True, timeout=20
+        )
     except (OSError, subprocess.TimeoutExpired):
         return False
     return done.returncode == 0

@@ -57,7 +57,7 @@ def mirrored_strip():
     6 vertices in, 8 out.
     """
     x = np.array([-1.0, 0.0, 1.0])
-    gx, gy = np.meshgrid(x, [0.0, 1.0])          # vertex i = row * 3 + column
+    gx, gy = np.meshgrid(x, [0.0, 1.0])  # vertex i = row * 3 + column
     positions = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(6)])
     normals = np.tile([0.0, 0.0, 1.0], (6, 1))
     uvs = np.column_stack([np.abs(positions[:, 0]), positions[:, 1]])
@@ -79,19 +79,20 @@ def uv_sphere(n_lon=32, n_lat=16, radius=1.0):
     """
     lon = np.linspace(0.0, 2.0 * np.pi, n_lon + 1)
     lat = np.linspace(-0.5 * np.pi, 0.5 * np.pi, n_lat + 1)
-    glon, glat = np.meshgrid(lon, lat)                # vertex = row (lat) * (n_lon + 1) + column (lon)
-    normals = np.column_stack([
-        (np.cos(glat) * np.cos(glon)).ravel(), (np.cos(glat) * np.sin(glon)).ravel(), np.sin(glat).ravel()])
-    normals[:n_lon + 1] = (0.0, 0.0, -1.0)           # exact poles
-    normals[-(n_lon + 1):] = (0.0, 0.0, 1.0)
+    glon, glat = np.meshgrid(lon, lat)  # vertex = row (lat) * (n_lon + 1) + column (lon)
+    normals = np.column_stack(
+        [(np.cos(glat) * np.cos(glon)).ravel(), (np.cos(glat) * np.sin(glon)).ravel(), np.sin(glat).ravel()]
+    )
+    normals[: n_lon + 1] = (0.0, 0.0, -1.0)  # exact poles
+    normals[-(n_lon + 1) :] = (0.0, 0.0, 1.0)
     uvs = np.column_stack([(glon / (2.0 * np.pi)).ravel(), (glat / np.pi + 0.5).ravel()])
     # pole vertices: u at the middle of their one triangle so the pole UV triangles stay well shaped
-    uvs[:n_lon + 1, 0] += 0.5 / n_lon                 # south pole vertex j serves cell j
-    uvs[-(n_lon + 1):, 0] -= 0.5 / n_lon              # north pole vertex j serves cell j - 1
+    uvs[: n_lon + 1, 0] += 0.5 / n_lon  # south pole vertex j serves cell j
+    uvs[-(n_lon + 1) :, 0] -= 0.5 / n_lon  # north pole vertex j serves cell j - 1
     row, col = np.meshgrid(np.arange(n_lat), np.arange(n_lon), indexing="ij")
-    a = row * (n_lon + 1) + col                       # lower-left of each cell
-    b, c, d = a + 1, a + n_lon + 2, a + n_lon + 1     # lower-right, upper-right, upper-left
-    lower = np.stack([a, b, c], axis=-1)               # counter-clockwise seen from outside
+    a = row * (n_lon + 1) + col  # lower-left of each cell
+    b, c, d = a + 1, a + n_lon + 2, a + n_lon + 1  # lower-right, upper-right, upper-left
+    lower = np.stack([a, b, c], axis=-1)  # counter-clockwise seen from outside
     upper = np.stack([a, c, d], axis=-1)
     faces = np.concatenate([lower[1:].reshape(-1, 3), upper[:-1].reshape(-1, 3)])
     return Mesh(radius * normals, normals, uvs, faces.astype(np.int64))

@@ -24,13 +24,23 @@ def make_asset(folder, size=1.0, tangents=True, normal_y="gl"):
     folder.mkdir(parents=True, exist_ok=True)
     maps = bumps_texture_set(96, 3, SCALE_UV, normal_y)  # slopes are scale-free: z and x both scale by size
     mesh = grid_mesh(4)
-    write_glb(folder / "plane.glb", mesh.positions * size, mesh.normals, mesh.uvs,
-              mesh.tangents if tangents else None, mesh.faces)
+    write_glb(
+        folder / "plane.glb",
+        mesh.positions * size,
+        mesh.normals,
+        mesh.uvs,
+        mesh.tangents if tangents else None,
+        mesh.faces,
+    )
     write_png(folder / "normal.png", maps.normal, bits=16)
     write_png(folder / "depth.png", maps.depth, bits=16)
     manifest = {
-        "schema": SCHEMA, "version": SCHEMA_VERSION, "name": "plane", "mesh": "plane.glb",
-        "resolution": [96, 96], "padding": 0,
+        "schema": SCHEMA,
+        "version": SCHEMA_VERSION,
+        "name": "plane",
+        "mesh": "plane.glb",
+        "resolution": [96, 96],
+        "padding": 0,
         "conventions": conventions(normal_y),
         "height": {"min": -SCALE_UV * size, "max": 0.0, "units": "object"},
         "parallax": {"height_scale_uv": SCALE_UV, "uv_per_object_unit": 1.0 / size, "depth_of_zero_height": 0.0},

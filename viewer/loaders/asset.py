@@ -16,8 +16,9 @@ from viewer.maps import MapSpec, MaterialMaps, ViewerWarning, read_albedo, read_
 from viewer.scene import Scene
 
 
-def asset_scene(folder: str | os.PathLike, albedo: str | MapSpec | None = None,
-                height_scale: float | None = None) -> Scene:
+def asset_scene(
+    folder: str | os.PathLike, albedo: str | MapSpec | None = None, height_scale: float | None = None
+) -> Scene:
     """A baked asset folder (docs/ASSET_FORMAT.md).
 
     Parameters
@@ -46,8 +47,12 @@ def asset_scene(folder: str | os.PathLike, albedo: str | MapSpec | None = None,
     if depth.shape != normal.shape[:2]:
         from viewer.maps import resample
 
-        warnings.warn(f"{folder}: depth {depth.shape[1]}x{depth.shape[0]} and normal "
-                      f"{normal.shape[1]}x{normal.shape[0]} differ; depth resampled", ViewerWarning, stacklevel=2)
+        warnings.warn(
+            f"{folder}: depth {depth.shape[1]}x{depth.shape[0]} and normal "
+            f"{normal.shape[1]}x{normal.shape[0]} differ; depth resampled",
+            ViewerWarning,
+            stacklevel=2,
+        )
         depth = resample(depth, normal.shape[:2])
     sources = {"normal": str(asset.file_path("normal")), "depth": str(asset.file_path("depth"))}
     if albedo is not None:
@@ -66,9 +71,13 @@ def asset_scene(folder: str | os.PathLike, albedo: str | MapSpec | None = None,
         cone = read_cone_png(cone_path).astype(np.float32)
         sources["cone"] = cone_path
         if cone.shape != depth.shape:  # the depth was resampled above, or the files disagree
-            warnings.warn(f"{cone_path}: cone map {cone.shape[1]}x{cone.shape[0]} and depth "
-                          f"{depth.shape[1]}x{depth.shape[0]} differ; the cone map is baked again from "
-                          "the depth", ViewerWarning, stacklevel=2)
+            warnings.warn(
+                f"{cone_path}: cone map {cone.shape[1]}x{cone.shape[0]} and depth "
+                f"{depth.shape[1]}x{depth.shape[0]} differ; the cone map is baked again from "
+                "the depth",
+                ViewerWarning,
+                stacklevel=2,
+            )
             cone, sources["cone"] = None, "baked (viewer.conemap)"
     maps = MaterialMaps(albedo_px, normal, np.clip(depth, 0.0, 1.0), normal_y, sources, cone)
 
@@ -78,6 +87,15 @@ def asset_scene(folder: str | os.PathLike, albedo: str | MapSpec | None = None,
         raise UserError("asset.json has no parallax.height_scale_uv; pass --height-scale", folder)
     uv_per_unit = parallax.get("uv_per_object_unit") or mesh.uv_per_object_unit()
     reference_depth = parallax.get("depth_of_zero_height") or 0.0
-    return Scene(manifest.get("name", asset.folder.name), mesh, maps, float(scale),
-                 float(uv_per_unit), is_plane=False, discard_outside=False, repeat=False,
-                 reference_depth=float(reference_depth), manifest=manifest)
+    return Scene(
+        manifest.get("name", asset.folder.name),
+        mesh,
+        maps,
+        float(scale),
+        float(uv_per_unit),
+        is_plane=False,
+        discard_outside=False,
+        repeat=False,
+        reference_depth=float(reference_depth),
+        manifest=manifest,
+    )

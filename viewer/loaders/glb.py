@@ -37,8 +37,14 @@ def glb_scene(path: str, albedo: str | MapSpec | None = None, height_scale: floa
     mesh = mesh_from_primitives(primitives, path)
     normal_bytes = next((p.textures["normalTexture"] for p in primitives if "normalTexture" in p.textures), None)
     base_bytes = next((p.textures["baseColorTexture"] for p in primitives if "baseColorTexture" in p.textures), None)
-    extras = next((e for e in (parallax_extras(p.material) for p in primitives if "normalTexture" in p.textures)
-                   if e is not None), None)
+    extras = next(
+        (
+            e
+            for e in (parallax_extras(p.material) for p in primitives if "normalTexture" in p.textures)
+            if e is not None
+        ),
+        None,
+    )
     where = f"{path}: normalTexture"
     depth, normal = None, None
     if extras is not None:
@@ -46,12 +52,17 @@ def glb_scene(path: str, albedo: str | MapSpec | None = None, height_scale: floa
         if pixels.shape[2] == 4:
             normal, depth = np.ascontiguousarray(pixels[:, :, :3]), np.clip(pixels[:, :, 3], 0.0, 1.0)
         else:
-            warnings.warn(f"{path}: extras.parallax says the depth is in the normal texture's alpha, but it "
-                          f"has {pixels.shape[2]} channels; parallax techniques show normal mapping",
-                          ViewerWarning, stacklevel=3)
+            warnings.warn(
+                f"{path}: extras.parallax says the depth is in the normal texture's alpha, but it "
+                f"has {pixels.shape[2]} channels; parallax techniques show normal mapping",
+                ViewerWarning,
+                stacklevel=3,
+            )
             normal = np.ascontiguousarray(pixels[:, :, :3])
-        sources = {"normal": "glb normalTexture rgb",
-                   "depth": "glb normalTexture alpha" if depth is not None else "constant"}
+        sources = {
+            "normal": "glb normalTexture rgb",
+            "depth": "glb normalTexture alpha" if depth is not None else "constant",
+        }
     else:
         if normal_bytes is not None:
             normal = normal_from_pixels(decode_embedded(normal_bytes, where), where, stacklevel=3)
@@ -69,10 +80,20 @@ def glb_scene(path: str, albedo: str | MapSpec | None = None, height_scale: floa
         if scale is None:
             raise UserError("extras.parallax has no height_scale_uv; pass --height-scale", path)
         maps = MaterialMaps(albedo_px, normal, depth.astype(np.float32), extras.normal_y, sources)
-        return Scene(name, mesh, maps, float(scale), extras.uv_per_object_unit or mesh.uv_per_object_unit(),
-                     reference_depth=float(extras.depth_of_zero_height or 0.0))
+        return Scene(
+            name,
+            mesh,
+            maps,
+            float(scale),
+            extras.uv_per_object_unit or mesh.uv_per_object_unit(),
+            reference_depth=float(extras.depth_of_zero_height or 0.0),
+        )
     if extras is None:
-        warnings.warn(f"{path}: this glTF file has no depth map (no extras.parallax.depthIn); parallax "
-                      "techniques show normal mapping", ViewerWarning, stacklevel=3)
+        warnings.warn(
+            f"{path}: this glTF file has no depth map (no extras.parallax.depthIn); parallax "
+            "techniques show normal mapping",
+            ViewerWarning,
+            stacklevel=3,
+        )
     maps = MaterialMaps(albedo_px, normal, np.zeros((1, 1), np.float32), "gl", sources)
     return Scene(name, mesh, maps, 0.0 if height_scale is None else float(height_scale), mesh.uv_per_object_unit())

@@ -47,23 +47,35 @@ def mesh_from_primitives(primitives: Sequence[Primitive], path: str) -> SurfaceM
         faces = np.asarray(prim.faces, dtype=np.int64)
         normals = prim.normals
         if normals is None:
-            warnings.warn(f"{path}: primitive {prim.name!r} has no NORMAL; using area-weighted smooth "
-                          "normals (the bake used its own: shading may differ)", ViewerWarning, stacklevel=3)
+            warnings.warn(
+                f"{path}: primitive {prim.name!r} has no NORMAL; using area-weighted smooth "
+                "normals (the bake used its own: shading may differ)",
+                ViewerWarning,
+                stacklevel=3,
+            )
             normals = smooth_normals(prim.positions, faces)
         positions, uvs, tangents = prim.positions, prim.uvs, prim.tangents
         if tangents is None:
             from pipeline.geometry.tangents import generate_tangents
 
-            warnings.warn(f"{path}: primitive {prim.name!r} has no TANGENT; generating MikkTSpace "
-                          "tangents (pipeline.tangents)", ViewerWarning, stacklevel=3)
+            warnings.warn(
+                f"{path}: primitive {prim.name!r} has no TANGENT; generating MikkTSpace tangents (pipeline.tangents)",
+                ViewerWarning,
+                stacklevel=3,
+            )
             tm = generate_tangents(positions, normals, uvs, faces)
             positions, normals, uvs, tangents, faces = tm.positions, tm.normals, tm.uvs, tm.tangents, tm.faces
         unit_n = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
         parts.append((positions, unit_n, uvs, tangents, faces + offset))
         offset += len(positions)
     stack = [np.concatenate([p[i] for p in parts]) for i in range(5)]
-    return SurfaceMesh(stack[0].astype(np.float32), stack[1].astype(np.float32), stack[2].astype(np.float32),
-                       stack[3].astype(np.float32), stack[4].astype(np.uint32))
+    return SurfaceMesh(
+        stack[0].astype(np.float32),
+        stack[1].astype(np.float32),
+        stack[2].astype(np.float32),
+        stack[3].astype(np.float32),
+        stack[4].astype(np.uint32),
+    )
 
 
 def decode_embedded(data: bytes, where: str) -> np.ndarray:
@@ -94,9 +106,12 @@ def decode_embedded(data: bytes, where: str) -> np.ndarray:
         w, h = image.size
         channels = len(image.getbands())
         if w * h * channels > max_texels():
-            raise UserError(f"image is {w} x {h} x {channels} channels = {w * h * channels} values, more than "
-                            f"the limit {max_texels()} (set PARALLAX_MAX_TEXELS to raise it, or give a smaller "
-                            "map)", where)
+            raise UserError(
+                f"image is {w} x {h} x {channels} channels = {w * h * channels} values, more than "
+                f"the limit {max_texels()} (set PARALLAX_MAX_TEXELS to raise it, or give a smaller "
+                "map)",
+                where,
+            )
         if image.mode not in ("L", "LA", "RGB", "RGBA"):
             image = image.convert("RGBA" if "A" in image.getbands() else "RGB")
         pixels = np.asarray(image, dtype=np.uint8)
