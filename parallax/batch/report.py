@@ -31,14 +31,10 @@ def _junit_tree():
 
 
 def write_text(path, text):
-    """Write ``text`` to ``path`` atomically (temporary file beside it, then rename)."""
-    from pipeline.asset.files import atomic_write
-    from pipeline.errors import UserError
+    """The check reports' atomic UTF-8 writer (one for every report)."""
+    from pipeline.check.report import write_text as write
 
-    try:
-        atomic_write(path, text.encode("utf-8"))
-    except OSError as exc:
-        raise UserError(f"cannot write report ({exc.strerror})", path) from None
+    write(path, text)
 
 
 def totals(assets):

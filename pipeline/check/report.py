@@ -131,7 +131,7 @@ def write_json(reports: Sequence[Any], path: str | os.PathLike, **kwargs: Any) -
     if str(path) == "-":
         sys.stdout.write(text)
     else:
-        _write_text(path, text)
+        write_text(path, text)
     return path
 
 
@@ -200,11 +200,12 @@ def write_junit(reports: Sequence[Any], path: str | os.PathLike, tool: str = "pa
     if str(path) == "-":
         sys.stdout.write(text)
     else:
-        _write_text(path, text)
+        write_text(path, text)
     return path
 
 
-def _write_text(path, text):
+def write_text(path: str, text: str) -> None:
+    """Write a UTF-8 report atomically; an OS error becomes a ``UserError`` naming the file."""
     from pipeline.asset.files import atomic_write
     from pipeline.errors import UserError
 
