@@ -3,6 +3,10 @@
 See ``docs/CONVENTIONS.md`` for the prose. Everything here is recorded in each manifest.
 """
 
+from __future__ import annotations
+
+from typing import Any
+
 SCHEMA = "parallax-asset"
 SCHEMA_VERSION = 1
 
@@ -38,7 +42,7 @@ MAP_FILES = {
 }
 
 
-def conventions(normal_y="gl"):
+def conventions(normal_y: str = "gl") -> dict[str, Any]:
     """The conventions block of a manifest for the given green-channel convention.
 
     Parameters

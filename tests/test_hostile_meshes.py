@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from helpers.hostile import TINY, assert_one_error, make_inputs, plane, run, snapshot, write_obj
@@ -352,6 +352,8 @@ def test_fuzz_mesh_readers_return_a_mesh_or_a_user_error(tmp_path_factory, seeds
 
 @FUZZ
 @given(data=st.binary(max_size=400), ext=st.sampled_from([".obj", ".ply", ".stl", ".off", ".glb", ".gltf"]))
+@example(data=b"\t", ext=".obj")  # found by this fuzz: a whitespace-only line once raised IndexError
+@example(data=b"v 0 0 0\n \t\n", ext=".obj")
 def test_fuzz_random_bytes_are_refused_cleanly(tmp_path_factory, data, ext):
     path = tmp_path_factory.mktemp("rand") / f"m{ext}"
     path.write_bytes(data)

@@ -5,15 +5,28 @@
 this process (OpenGL), ``report`` writes ``library.json``, ``junit.xml`` and ``report.html``.
 """
 
+from __future__ import annotations
+
 import os
+from typing import TYPE_CHECKING, Any
 
 from parallax.batch.library import AssetEntry, Library, load_library, parse_library
 from parallax.batch.runner import RunOptions, run_library
 
+if TYPE_CHECKING:
+    import moderngl
+
 __all__ = ["AssetEntry", "Library", "RunOptions", "load_library", "parse_library", "run_batch"]
 
 
-def run_batch(library, options, progress=None, thumbnails=True, gl_context=None, thumbnail_size=128):
+def run_batch(
+    library: Library,
+    options: RunOptions,
+    progress: object | None = None,
+    thumbnails: bool = True,
+    gl_context: moderngl.Context | None = None,
+    thumbnail_size: int = 128,
+) -> dict[str, Any]:
     """Bake, check, render thumbnails and write the reports of a library.
 
     Parameters

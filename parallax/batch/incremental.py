@@ -10,21 +10,28 @@ still passes its hashes: every file ``asset.json`` lists has the recorded size a
 ``asset.json`` itself is the one the record was written for.
 """
 
+from __future__ import annotations
+
 import hashlib
 import json
 import os
 import shutil
+from collections.abc import Iterable, Mapping
 from concurrent.futures import ThreadPoolExecutor
+from typing import TYPE_CHECKING, Any
 
 from pipeline.asset.files import atomic_write, file_sha256
 from pipeline.asset.manifest import MANIFEST_NAME, tool_versions
 from pipeline.conventions import SCHEMA_VERSION
 
+if TYPE_CHECKING:
+    from parallax.batch.library import AssetEntry
+
 RECORD_NAME = "batch.json"
 RECORD_VERSION = 1
 
 
-def hash_files(paths, threads=4):
+def hash_files(paths: Iterable[str], threads: int = 4) -> dict[str, str | None]:
     """SHA-256 of several files, read side by side (hashlib releases the GIL).
 
     Parameters
@@ -49,7 +56,9 @@ def hash_files(paths, threads=4):
         return dict(zip(unique, pool.map(one, unique)))
 
 
-def asset_key(entry, hashes, versions=None):
+def asset_key(
+    entry: AssetEntry, hashes: Mapping[str, str | None], versions: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
     """The key of one asset (see the module docstring).
 
     Parameters
@@ -77,12 +86,12 @@ def asset_key(entry, hashes, versions=None):
     }
 
 
-def key_digest(key):
+def key_digest(key: Mapping[str, Any]) -> str:
     """SHA-256 of the key's canonical JSON (sorted keys): equal keys, equal digests."""
     return hashlib.sha256(json.dumps(key, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
-def read_record(folder):
+def read_record(folder: str) -> dict[str, Any] | None:
     """The ``batch.json`` of an asset folder, or None when missing or unreadable."""
     try:
         with open(os.path.join(folder, RECORD_NAME), encoding="utf-8") as f:
@@ -92,14 +101,14 @@ def read_record(folder):
     return record if isinstance(record, dict) and record.get("record_version") == RECORD_VERSION else None
 
 
-def write_record(folder, record):
+def write_record(folder: str, record: Mapping[str, Any]) -> None:
     """Write ``batch.json`` into ``folder`` atomically (temporary file + rename)."""
     record = dict(record, record_version=RECORD_VERSION)
     text = json.dumps(record, indent=1, sort_keys=True, allow_nan=False) + "\n"
     atomic_write(os.path.join(folder, RECORD_NAME), text.encode("utf-8"))
 
 
-def folder_problem(folder, manifest_sha256=None):
+def folder_problem(folder: str, manifest_sha256: str | None = None) -> str | None:
     """Why an asset folder does not pass its hashes, or None when it does.
 
     Parameters
@@ -134,7 +143,7 @@ def folder_problem(folder, manifest_sha256=None):
     return None
 
 
-def up_to_date(folder, digest):
+def up_to_date(folder: str, digest: str) -> dict[str, Any] | None:
     """The stored record when ``folder`` holds a bake of key ``digest`` that passes its hashes.
 
     Returns
@@ -150,7 +159,7 @@ def up_to_date(folder, digest):
     return record
 
 
-def temp_leftovers(out, names):
+def temp_leftovers(out: str, names: Iterable[str]) -> list[str]:
     """Folders a dead bake of the library's assets left in ``out``.
 
     ``pipeline.bake`` stages each asset in ``OUT/.NAME.parallax-stage-*`` and swaps it in
@@ -174,7 +183,7 @@ def temp_leftovers(out, names):
     )
 
 
-def remove_leftovers(out, names):
+def remove_leftovers(out: str, names: Iterable[str]) -> list[str]:
     """Clean up after dead bakes of the library's assets in ``out``; returns what was done.
 
     Staging folders go through ``pipeline.asset.output.recover_stale``: one whose owner died while

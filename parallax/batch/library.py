@@ -14,6 +14,7 @@ import tomllib
 import typing
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from pipeline.bake.config import BakeConfig
 from pipeline.errors import UserError
@@ -65,13 +66,13 @@ class AssetEntry:
     options: tuple
 
     @property
-    def label(self):
+    def label(self) -> str:
         return f"[[asset]] {self.index} ({self.name!r})"
 
-    def option_dict(self):
+    def option_dict(self) -> dict[str, Any]:
         return dict(self.options)
 
-    def inputs(self):
+    def inputs(self) -> dict[str, str]:
         """Role -> absolute path of every mesh the bake reads (``high``, and ``low``/``cage`` if set)."""
         opts = self.option_dict()
         out = {"high": self.high}
@@ -80,7 +81,7 @@ class AssetEntry:
                 out[role] = opts[role]
         return out
 
-    def bake_config(self, out, quiet=True):
+    def bake_config(self, out: str | os.PathLike, quiet: bool = True) -> BakeConfig:
         """The BakeConfig that bakes this asset into the folder ``out``."""
         return BakeConfig(high=self.high, out=str(out), name=self.name, quiet=quiet, **self.option_dict())
 
@@ -103,11 +104,11 @@ class Library:
     defaults: tuple
     assets: tuple
 
-    def names(self):
+    def names(self) -> list[str]:
         return [a.name for a in self.assets]
 
 
-def load_library(path):
+def load_library(path: str | os.PathLike) -> Library:
     """Read and validate a library file.
 
     Parameters
@@ -139,7 +140,7 @@ def load_library(path):
     return parse_library(doc, path)
 
 
-def parse_library(doc, path):
+def parse_library(doc: dict[str, Any], path: str | os.PathLike) -> Library:
     """Validate a decoded library document (see :func:`load_library`); ``path`` locates relative
     paths and is named in messages."""
     path = os.path.abspath(os.fspath(path))
@@ -174,7 +175,7 @@ def parse_library(doc, path):
     return Library(path, tuple(sorted(defaults.items())), tuple(assets))
 
 
-def check_name(name):
+def check_name(name: object) -> str | None:
     """The reason ``name`` cannot be an asset folder name, or None when it can."""
     if not isinstance(name, str) or not name.strip():
         return "name must be a non-empty string"

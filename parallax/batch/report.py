@@ -10,11 +10,14 @@ server. Clicking a column header sorts by it (again: reversed); ``report.html#so
 ``#sort=KEY:desc`` opens it sorted (KEY: a header's ``data-key``).
 """
 
+from __future__ import annotations
+
 import html
 import json
 import os
 from datetime import UTC, datetime
 from types import SimpleNamespace
+from typing import Any
 from urllib.parse import quote
 
 LIBRARY_JSON = "library.json"
@@ -30,14 +33,14 @@ def _junit_tree():
     return junit_tree
 
 
-def write_text(path, text):
+def write_text(path: str, text: str) -> None:
     """The check reports' atomic UTF-8 writer (one for every report)."""
     from pipeline.check.report import write_text as write
 
     write(path, text)
 
 
-def totals(assets):
+def totals(assets: list[dict[str, Any]]) -> dict[str, int]:
     """Counts per status, assets whose checks failed, and the exit code (1 if any failed)."""
     out = {"assets": len(assets), "baked": 0, "up-to-date": 0, "failed": 0, "check_failed": 0}
     for a in assets:
@@ -48,7 +51,7 @@ def totals(assets):
     return out
 
 
-def library_document(run, library_path):
+def library_document(run: dict[str, Any], library_path: str) -> dict[str, Any]:
     """The ``library.json`` document.
 
     Parameters
@@ -92,7 +95,7 @@ def library_document(run, library_path):
     }
 
 
-def junit_reports(assets):
+def junit_reports(assets: list[dict[str, Any]]) -> list[SimpleNamespace]:
     """Report-like objects for ``junit_tree``: per asset a ``bake`` row then its check rows."""
     reports = []
     for a in assets:
@@ -135,7 +138,7 @@ def junit_reports(assets):
     return reports
 
 
-def write_reports(run, out, library_path):
+def write_reports(run: dict[str, Any], out: str, library_path: str) -> dict[str, str]:
     """Write ``library.json``, ``junit.xml`` and ``report.html`` into ``out``; returns their paths."""
     import xml.etree.ElementTree as ET
 
@@ -294,7 +297,7 @@ def _row(a, thumbs):
     return f'<tr id="asset-{html.escape(quote(name))}" data-status="{a["status"]}">' + "".join(cells) + "</tr>"
 
 
-def report_html(doc, assets):
+def report_html(doc: dict[str, Any], assets: list[dict[str, Any]]) -> str:
     """The page: a header with the run's facts and totals, then one row per asset.
 
     Parameters

@@ -14,14 +14,20 @@ that dies (killed, out of memory) has its task run once more on another worker; 
 or an unexpected exception after one retry, makes the asset ``failed`` too.
 """
 
+from __future__ import annotations
+
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Optional
+from typing import TYPE_CHECKING, Any, Optional
 
 from parallax.batch import incremental
 from pipeline.bake.rays import available_cpus
 from pipeline.errors import UserError
+
+if TYPE_CHECKING:
+    from parallax.batch.library import Library
 
 ENGINE = "dask"
 STATUSES = ("baked", "up-to-date", "failed")
@@ -65,7 +71,7 @@ class RunOptions:
             raise UserError("--workers starts a local cluster: it cannot be combined with --scheduler")
 
 
-def memory_bytes(value, workers):
+def memory_bytes(value: str | int | None, workers: int) -> int:
     """Per-worker memory limit in bytes: ``value`` (bytes or '4GB', '500MiB'), default total / workers."""
     from dask.utils import parse_bytes
     from distributed.system import MEMORY_LIMIT
@@ -81,7 +87,9 @@ def memory_bytes(value, workers):
     return limit
 
 
-def run_library(library, options, progress=None):
+def run_library(
+    library: Library, options: RunOptions, progress: Callable[[dict[str, Any]], None] | None = None
+) -> dict[str, Any]:
     """Bake and check every asset of ``library`` that is not up to date.
 
     Parameters

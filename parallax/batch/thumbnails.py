@@ -6,12 +6,18 @@ kept in the asset's ``batch.json`` with the SHA-256 of the ``asset.json`` it sho
 up-to-date asset is not rendered again.
 """
 
+from __future__ import annotations
+
 import base64
 import os
 import tempfile
 import warnings
+from typing import TYPE_CHECKING, Any
 
 from pipeline.errors import UserError
+
+if TYPE_CHECKING:
+    import moderngl
 
 # (label, technique, polar_deg, azimuth_deg): the camera of the golden "front" views
 VIEWS = (("normal", "normal", 35.0, 25.0), ("pom", "pom", 35.0, 25.0))
@@ -21,7 +27,7 @@ THUMBNAIL_SIZE = 128
 _CONTEXT = []
 
 
-def gl_context():
+def gl_context() -> moderngl.Context:
     """The driver's headless OpenGL context: made on first use, kept for the process (moderngl
     cannot switch between standalone contexts, and releasing one can invalidate others).
 
@@ -37,7 +43,7 @@ def gl_context():
     return _CONTEXT[0]
 
 
-def render_thumbnails(folder, size=THUMBNAIL_SIZE, ctx=None):
+def render_thumbnails(folder: str, size: int = THUMBNAIL_SIZE, ctx: moderngl.Context | None = None) -> dict[str, bytes]:
     """Render :data:`VIEWS` of one asset folder.
 
     Parameters
@@ -78,7 +84,14 @@ def render_thumbnails(folder, size=THUMBNAIL_SIZE, ctx=None):
     return out
 
 
-def thumbnails_for(result, folder, manifest_sha256, record, size=THUMBNAIL_SIZE, ctx=None):
+def thumbnails_for(
+    result: dict[str, Any],
+    folder: str,
+    manifest_sha256: str,
+    record: dict[str, Any] | None,
+    size: int = THUMBNAIL_SIZE,
+    ctx: moderngl.Context | None = None,
+) -> tuple[dict[str, str], str, bool]:
     """Thumbnails of one asset as base64 strings, reusing those in its record when still valid.
 
     Parameters

@@ -6,10 +6,14 @@ corrupts the process's heap at exit (glibc aborts with "malloc_consolidate(): un
 chunk detected" in a static destructor of libmeshlab-common), seen after a few bakes.
 """
 
+from __future__ import annotations
+
 import os
 import sys
 import time
+from collections.abc import Callable
 from datetime import UTC, datetime
+from typing import TYPE_CHECKING, Any
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
@@ -17,6 +21,12 @@ from parallax.batch import incremental
 from pipeline.asset.files import file_sha256
 from pipeline.bake.rays import THREADS_ENV, available_cpus
 from pipeline.errors import UserError
+
+if TYPE_CHECKING:
+    from distributed import Worker
+
+    from parallax.batch.library import AssetEntry
+    from pipeline.check.results import AssetReport
 
 # Test-only: "NAME=MARKER" makes the worker baking NAME exit abruptly mid-bake (after the
 # high-poly is loaded) when MARKER does not exist yet, creating it: a worker killed once.
@@ -27,7 +37,7 @@ CRASH_ENV = "PARALLAX_BATCH_TEST_CRASH"
 NATIVE_MODULES = ("pymeshlab",)
 
 
-def pipeline_api():
+def pipeline_api() -> tuple[Callable[..., dict[str, Any]], Callable[..., AssetReport]]:
     """``(bake, check_asset)``: the one place the batch imports the pipeline's entry points."""
     from pipeline.bake import bake
     from pipeline.check import check_asset
@@ -40,7 +50,7 @@ class NativeLibraries(WorkerPlugin):
 
     name = "parallax-native-libraries"
 
-    def setup(self, worker):
+    def setup(self, worker: Worker) -> None:
         import importlib
 
         for module in NATIVE_MODULES:
@@ -50,7 +60,7 @@ class NativeLibraries(WorkerPlugin):
                 pass
 
 
-def bake_asset(entry, out, threads=None):
+def bake_asset(entry: AssetEntry, out: str, threads: int | None = None) -> dict[str, Any]:
     """Bake one asset into ``OUT/NAME/``, check it and write its ``batch.json`` (a Dask task).
 
     Parameters
@@ -110,7 +120,7 @@ def bake_asset(entry, out, threads=None):
     return result
 
 
-def asset_stats(manifest):
+def asset_stats(manifest: dict[str, Any]) -> dict[str, Any]:
     """The numbers the report shows, from a manifest."""
     st = manifest["stats"]
     return {
@@ -124,7 +134,7 @@ def asset_stats(manifest):
     }
 
 
-def check_summary(report):
+def check_summary(report: AssetReport) -> dict[str, Any]:
     """Exit code, status counts and every row of a ``pipeline.check`` report, as plain data."""
     rows = [r.to_dict() for r in report.results]
     counts = {}
@@ -139,7 +149,7 @@ def check_summary(report):
     }
 
 
-def failed_result(entry, message, start, worker):
+def failed_result(entry: AssetEntry, message: str, start: float, worker: str | None) -> dict[str, Any]:
     """The result of an asset that failed: ``message`` and no statistics."""
     return {
         "name": entry.name,
@@ -195,7 +205,7 @@ def _crash_hook(name):
     return log
 
 
-def one_line(text):
+def one_line(text: object) -> str:
     """Whitespace collapsed, at most 300 characters: a message for one report line."""
     text = " ".join(str(text).split())
     return text if len(text) <= 300 else text[:297] + "..."

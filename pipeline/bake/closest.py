@@ -13,7 +13,14 @@ the best distance plus the largest triangle radius), up to ``MAX_CANDIDATES``. T
 lowest triangle index, so the answer depends on each query point alone.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from pipeline.bake.prepare import LowPoly
 
 CANDIDATES = 8  # candidate triangles per query in the first round
 QUERY_BATCH = 1 << 16  # query points x candidates per block (bounds the temporaries)
@@ -167,7 +174,7 @@ def closest_on_triangles(p: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np
 
 
 def texel_surface(
-    low, face: np.ndarray, rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]
+    low: LowPoly, face: np.ndarray, rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The low-poly surface at texel centres: position, normal, tangent and tangent sign.
 

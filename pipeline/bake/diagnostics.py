@@ -23,9 +23,16 @@ Codes
     off their neighbourhood) on more than ``STRAY_FRACTION`` of the covered texels; the counts.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from pipeline.geometry.normals import face_cross
+
+if TYPE_CHECKING:
+    from pipeline.bake.prepare import LowPoly
 
 FLAT_FRACTION = 0.9  # share of faces whose corner normals are their face normal: flat shading
 FLAT_DEGREES = 1.0  # a corner normal this close to the face normal counts as the face's
@@ -108,7 +115,7 @@ def bounds_overlap(high_positions: np.ndarray, low_positions: np.ndarray) -> dic
     }
 
 
-def input_warnings(high_positions: np.ndarray, low, low_source: str) -> list[dict]:
+def input_warnings(high_positions: np.ndarray, low: LowPoly, low_source: str) -> list[dict]:
     """Warnings about the meshes, before baking.
 
     Parameters

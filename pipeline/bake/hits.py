@@ -13,12 +13,19 @@ step reads the full grid and decides each texel from it alone, so tile sizes and
 never show in the output.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pipeline.geometry import maps
 from pipeline.geometry.outliers import stray_hits
+
+if TYPE_CHECKING:
+    from pipeline.bake.prepare import LowPoly
+    from pipeline.bake.sampling import TexelGrid
 
 FALLBACK_REACH = 2.0  # the closest point counts within this x the longest ray distance
 
@@ -42,8 +49,8 @@ class HitStats:
 
 
 def accept_hits(
-    grid,
-    low,
+    grid: TexelGrid,
+    low: LowPoly,
     high_positions: np.ndarray | None,
     high_faces: np.ndarray,
     high_normals: np.ndarray,

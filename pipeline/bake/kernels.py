@@ -11,7 +11,10 @@ the bit (tests/test_rays.py, tests/test_shading_kernel.py, tests/test_raster_ker
 path ran never shows in the output. Where numba is missing those paths are all there is.
 """
 
+from __future__ import annotations
+
 import threading
+from types import ModuleType
 
 import numpy as np
 
@@ -46,13 +49,13 @@ def _import(name):
         return False
 
 
-def shading_kernel():
+def shading_kernel() -> ModuleType | None:
     """:mod:`pipeline.bake.shading_kernel` once loaded, else None (loading in the background, or
     numba missing)."""
     return _module("shading")
 
 
-def raster_kernel():
+def raster_kernel() -> ModuleType | None:
     """:mod:`pipeline.geometry.raster_kernel` once loaded, else None."""
     return _module("raster")
 

@@ -213,7 +213,9 @@ def diagnose_obj(path: str, role: str) -> None:
     lines = text.splitlines()
     totals = {"v": 0, "vt": 0, "vn": 0}
     for line in lines:
-        key = line.split(None, 1)[0] if line[:1] == "v" or line[:1].isspace() else ""
+        # a blank or whitespace-only line has no key (split gives nothing)
+        parts = line.split(None, 1) if line[:1] == "v" or line[:1].isspace() else ()
+        key = parts[0] if parts else ""
         if key in totals:
             totals[key] += 1
     seen = {"v": 0, "vt": 0, "vn": 0}

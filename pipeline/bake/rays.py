@@ -20,12 +20,15 @@ with ``0 <= t <= tfar``. Hit distances of the two agree to float32 rounding (pac
 rays take different code paths), hit faces exactly.
 """
 
+from __future__ import annotations
+
 import ctypes
 import glob
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from itertools import repeat
+from types import ModuleType
 
 import numpy as np
 
@@ -461,7 +464,7 @@ def _self_test_kernel(lib, kernel):
     )
 
 
-def load_kernel():
+def load_kernel() -> ModuleType | None:
     """Import and check the compiled packet kernel (waits for it); the module, or None where numba
     is missing, the check fails or ``PARALLAX_RAYS=ctypes``."""
     global _kernel

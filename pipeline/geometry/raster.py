@@ -10,6 +10,10 @@ form one run of columns, found exactly from the three half-planes, so only cover
 generated and their barycentrics follow by adding ``A_i`` per column.
 """
 
+from __future__ import annotations
+
+from types import ModuleType
+
 import numpy as np
 
 # A sample exactly on a shared edge belongs to one triangle; this slack (in barycentric units)
@@ -58,7 +62,7 @@ def rasterize(
     height: int,
     row_range: tuple[int, int] | None = None,
     max_samples: int = 1 << 23,
-    kernel=None,
+    kernel: ModuleType | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Find the triangle and barycentric coordinates of every covered sample centre.
 
