@@ -8,6 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
+
+# CI (CI=true) draws the fuzz tests' examples from hypothesis's fixed seed, so whether a submission
+# lands never depends on the draw; a developer's run draws new examples every time.
+settings.register_profile("ci", derandomize=True)
+if os.environ.get("CI") == "true":
+    settings.load_profile("ci")
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 GOLDEN_SSIM_TOLERANCE = 0.97  # llvmpipe reproduces itself exactly; a GPU's rounding and filtering differ a little
