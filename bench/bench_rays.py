@@ -15,10 +15,16 @@ Our figures, for the same rays:
 * ``trace``: ``RayScene.intersect`` (packing, one ``ctypes`` call per packet, unpacking) on one
   thread, and on every core;
 * ``bake``: the bake's ``rays`` stage (``stats.rays / stats.timings_s.rays`` of a real
-  ``parallax bake`` run as a child process), which also holds the BVH build, the distance probes and
-  the inward rays' dependence on the outward ones.
+  ``parallax bake`` run as a child process): its tiles' share of the wall while they trace, which
+  also holds the inward rays' dependence on the outward ones and the tiles' numpy work's share of
+  the GIL.
 
-Each is reported as a fraction of the ceiling (rays per second over Embree's rate on all cores).
+Each is reported as a fraction of the ceiling: Embree alone on these rays and this scene, on every
+core at once (its wall rate), and of the ideal beside it, Embree's per-core rate times the cores
+(which Embree itself does not reach: two threads on two cores run at 82-84 % of it here). The
+bake's ``rays`` stage is the tiles' tracing only: the BVH build it waits for (stage ``bvh``) and the
+distance probes (stage ``probes``) are stages of their own, as the ceiling is measured on a built
+scene.
 The rays: texel centres of the case's low-poly at the resolution (bench.texels), origin on the low,
 direction its interpolated unit normal; out to ``front``, then in to ``min(back, t_out)``, as the
 bake casts them, sample rows starting packets. CPU time is measured with ``time.thread_time`` (one
@@ -64,7 +70,7 @@ def case_rays(name, res):
 def _tracer():
     """A compiled loop over prepacked 16-ray packets (Embree through its C address, no Python per packet)."""
     from pipeline.bake import rays
-    from pipeline.bake.rays_kernel import intersect_packets
+    from pipeline.bake._kernels import intersect_packets
 
     lib = rays._direct_library()
     if lib is None:
@@ -224,12 +230,15 @@ def measure(name, res, threads, repeat, bake):
     trivial = RayScene(tv, tf, threads=threads)
     tbuf, tpristine = _packed(trivial._impl, to, td, ttf)
     row["trivial_1_wall"], row["trivial_1_cpu"] = embree_rate(trace, trivial._impl, tbuf, tpristine, 1, repeat)
-    # the ceiling: Embree on these rays, per core (CPU time of one thread) times the cores
-    row["ceiling"] = row["embree_1_cpu"] * threads
+    # the ceiling: Embree alone on these rays and this scene, on every core at once (wall);
+    # beside it the ideal it falls short of, its per-core rate (CPU time of one thread) x cores
+    row["ceiling"] = row["embree_n_wall"]
+    row["ideal"] = row["embree_1_cpu"] * threads
     row["ours_trace_fraction"] = row["ours_n_wall"] / row["ceiling"]
     if bake:
         row["bake_rays_per_s"], row["bake_rays_s"], row["bake_rays"] = bake_rate(name, res)
         row["bake_fraction"] = row["bake_rays_per_s"] / row["ceiling"]
+        row["bake_fraction_of_ideal"] = row["bake_rays_per_s"] / row["ideal"]
     row["load_1min_after"] = os.getloadavg()[0]
     del lib
     return row
@@ -250,24 +259,27 @@ def main(argv=None):
     rows = []
     head = (
         f"{'case':9s} {'res':>5s} {'Mrays':>6s} | {'Embree/core':>11s} {'Embree x' + str(threads):>10s} "
-        f"{'trivial/core':>12s} {'ceiling':>8s} | {'ours/core':>9s} {'ours x' + str(threads):>8s} "
-        f"{'frac':>5s} | {'bake':>6s} {'frac':>5s}  load"
+        f"{'trivial/core':>12s} {'ideal':>6s} | {'ours/core':>9s} {'ours x' + str(threads):>8s} "
+        f"{'frac':>5s} | {'bake':>6s} {'frac':>5s} {'ideal':>5s}  load"
     )
-    print("Mrays/s (per core: per CPU-second of one thread; x N: wall, N threads)")
+    print(
+        "Mrays/s (per core: per CPU-second of one thread; x N: wall, N threads). The ceiling is "
+        f"Embree x {threads}; frac = of it; ideal = Embree/core x {threads}"
+    )
     print(head)
     for name in args.cases:
         r = measure(name, args.res, threads, args.repeat, not args.no_bake)
         rows.append(r)
         m = 1e-6
         bake = (
-            f"{r['bake_rays_per_s'] * m:6.2f} {r['bake_fraction']:5.0%}"
+            f"{r['bake_rays_per_s'] * m:6.2f} {r['bake_fraction']:5.0%} {r['bake_fraction_of_ideal']:5.0%}"
             if "bake_fraction" in r
-            else f"{'-':>6s} {'-':>5s}"
+            else f"{'-':>6s} {'-':>5s} {'-':>5s}"
         )
         print(
             f"{name:9s} {args.res:5d} {r['rays'] * m:6.2f} | {r['embree_1_cpu'] * m:11.2f} "
             f"{r['embree_n_wall'] * m:10.2f} "
-            f"{r['trivial_1_cpu'] * m:12.2f} {r['ceiling'] * m:8.2f} | {r['ours_1_cpu'] * m:9.2f} "
+            f"{r['trivial_1_cpu'] * m:12.2f} {r['ideal'] * m:6.2f} | {r['ours_1_cpu'] * m:9.2f} "
             f"{r['ours_n_wall'] * m:8.2f} {r['ours_trace_fraction']:5.0%} | {bake}  "
             f"{r['load_1min_before']:.2f}-{r['load_1min_after']:.2f}",
             flush=True,

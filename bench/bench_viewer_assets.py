@@ -2,8 +2,9 @@
 
 A script, not a test. For each baked asset folder given: the chart map's build time
 (viewer/charts.py), the displaced reference's CPU preparation (subdivision, weld, depth sampling;
-viewer/displacement.py) and the median frame time of normal mapping, pom with and without the
-chart clamp (llvmpipe: CPU time). Prints a table, writes bench/results/viewer-assets.json.
+viewer/displacement.py), the per-vertex curvature (pipeline/geometry/curvature.py) and the median
+frame time of normal mapping, pom with and without the chart clamp and with the curvature off
+(llvmpipe: CPU time). Prints a table, writes bench/results/viewer-assets.json.
 
     python bench/bench_viewer_assets.py ASSET [ASSET ...] [--size 256] [--triangles 1048576]
 """
@@ -31,6 +32,11 @@ def measure(folder, size, triangles, ctx):
     start = time.perf_counter()
     mesh, _, _ = displaced_reference(scene, 512, triangles)
     displaced_s = time.perf_counter() - start
+    from pipeline.geometry.curvature import vertex_shape_operators
+
+    start = time.perf_counter()
+    vertex_shape_operators(scene.mesh.positions, scene.mesh.normals, scene.mesh.tangents, scene.mesh.faces)
+    curvature_s = time.perf_counter() - start
     renderer = Renderer(ctx, scene, displaced_triangles=triangles)
     camera = scene.camera(60.0, 0.0, fit=True)
     try:
@@ -40,6 +46,7 @@ def measure(folder, size, triangles, ctx):
                 ("normal", "normal", RenderSettings()),
                 ("pom", "pom", RenderSettings()),
                 ("pom_unclamped", "pom", RenderSettings(chart_clamp=False)),
+                ("pom_flat", "pom", RenderSettings(curvature=False)),
             )
         }
     finally:
@@ -55,6 +62,7 @@ def measure(folder, size, triangles, ctx):
         "chart_radius_texels_p50": float(np.median(inside)) if inside.size else 0.0,
         "displaced_triangles": int(len(mesh.faces)),
         "displaced_prepare_s": displaced_s,
+        "curvature_s": curvature_s,
         "frame_ms": frames,
     }
 
@@ -72,14 +80,14 @@ def main(argv=None):
     rows = [measure(a, args.size, args.triangles, ctx) for a in args.assets]
     print(
         f"{'asset':40s} {'faces':>6s} {'charts':>6s} {'d0':>5s} {'chart s':>8s} {'r50 tx':>7s} "
-        f"{'displ s':>8s} {'normal ms':>9s} {'pom ms':>7s} {'unclamped':>9s}"
+        f"{'displ s':>8s} {'curv s':>7s} {'normal ms':>9s} {'pom ms':>7s} {'unclamped':>9s} {'flat':>6s}"
     )
     for r in rows:
         f = r["frame_ms"]
         print(
             f"{r['asset'][-40:]:40s} {r['faces']:6d} {r['charts']:6d} {r['reference_depth']:5.2f} "
             f"{r['chart_map_s']:8.3f} {r['chart_radius_texels_p50']:7.1f} {r['displaced_prepare_s']:8.2f} "
-            f"{f['normal']:9.2f} {f['pom']:7.2f} {f['pom_unclamped']:9.2f}"
+            f"{r['curvature_s']:7.3f} {f['normal']:9.2f} {f['pom']:7.2f} {f['pom_unclamped']:9.2f} {f['pom_flat']:6.2f}"
         )
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     with open(args.out, "w") as out:

@@ -344,17 +344,21 @@ def _add_ceiling(row, case_name, res):
             "ours_1_cpu",
             "ours_n_wall",
             "ceiling",
+            "ideal",
             "rays",
             "threads",
         )
     }
     row["ray_ceiling_mrays_per_s"] = m["ceiling"] / 1e6
+    row["ray_ideal_mrays_per_s"] = m["ideal"] / 1e6
     if row.get("mrays_per_s"):
         row["ray_fraction"] = row["mrays_per_s"] / row["ray_ceiling_mrays_per_s"]
+        row["ray_fraction_of_ideal"] = row["mrays_per_s"] / row["ray_ideal_mrays_per_s"]
     print(
-        f"  ceiling: Embree {m['embree_1_cpu'] / 1e6:.2f} Mrays/s per core x {threads} = "
-        f"{m['ceiling'] / 1e6:.2f}; ours' ray stage {row.get('mrays_per_s') or 0:.2f} = "
-        f"{row.get('ray_fraction', 0):.0%}",
+        f"  ceiling: Embree on {threads} cores {m['ceiling'] / 1e6:.2f} Mrays/s (ideal: "
+        f"{m['embree_1_cpu'] / 1e6:.2f} per core x {threads} = {m['ideal'] / 1e6:.2f}); ours' ray stage "
+        f"{row.get('mrays_per_s') or 0:.2f} = {row.get('ray_fraction', 0):.0%} "
+        f"({row.get('ray_fraction_of_ideal', 0):.0%} of the ideal)",
         flush=True,
     )
 
@@ -424,17 +428,17 @@ def print_stages(rows):
 def markdown_table(rows):
     """The README's speed table: one line a (case, resolution, tool)."""
     lines = [
-        "| case | map | tool | whole command, s | peak RSS, MB | Mrays/s | of Embree's ceiling | "
+        "| case | map | tool | whole command, s | peak RSS, MB | Mrays/s | of Embree's ceiling (ideal) | "
         "height error, mean | normal error p50 / p99, deg | load |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         if r.get("error"):
             continue
-        frac = r.get("ray_fraction")
+        frac, ideal = r.get("ray_fraction"), r.get("ray_fraction_of_ideal")
         lines.append(
             f"| {r['case']} | {r['resolution']}² | {r['tool']} | {r['wall_s']:.2f} | {r['peak_rss_mb']:.0f} | "
-            f"{_fmt(r.get('mrays_per_s'), '.2f')} | {'-' if frac is None else f'{frac:.0%}'} | "
+            f"{_fmt(r.get('mrays_per_s'), '.2f')} | {'-' if frac is None else f'{frac:.0%} ({ideal:.0%})'} | "
             f"{_fmt(r.get('height_err_mean'), '.1e')} | {_fmt(r.get('normal_err_deg_p50'), '.3f')} / "
             f"{_fmt(r.get('normal_err_deg_p99'), '.3f')} | {r['load_1min']:.2f} |"
         )

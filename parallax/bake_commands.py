@@ -24,10 +24,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--decimator",
-        choices=("pymeshlab", "fast"),
-        default="pymeshlab",
-        help="decimation backend when no --low: pymeshlab (default) or fast "
-        "(fast-simplification, about 13x faster on million-face scans)",
+        choices=("auto", "hybrid", "pymeshlab", "fast"),
+        default="auto",
+        help="decimation backend when no --low: auto (default: hybrid above 100k faces, else "
+        "pymeshlab), hybrid (fast-simplification to 8x the target, then pymeshlab: 2 s instead of "
+        "25 s for 1.3M faces), pymeshlab, or fast (fast-simplification alone)",
     )
     p.add_argument(
         "--out",
@@ -95,7 +96,7 @@ def add_bake_options(p: argparse.ArgumentParser) -> None:
         "--uv-quality",
         choices=("fast", "best"),
         default="fast",
-        help="xatlas packing: fast (one packing, default) or best (several, most covered texels kept)",
+        help="xatlas: fast (3 chartings x 8 packings, default) or best (6 x 8); most covered texels kept",
     )
     p.add_argument(
         "--miss-fallback",
@@ -141,7 +142,7 @@ def config_from_args(args: argparse.Namespace) -> BakeConfig:
         out=args.out,
         low=args.low,
         target_faces=args.target_faces,
-        decimator=getattr(args, "decimator", "pymeshlab"),
+        decimator=getattr(args, "decimator", "auto"),
         resolution=args.resolution,
         padding=args.padding,
         front=args.front,

@@ -1,4 +1,5 @@
-// Parallax mapping: one function, parallax_uv(), the technique chosen at compile time.
+// Parallax mapping: one function, parallax_uv_curved() (parallax_uv() = the same on a flat
+// reference), the technique chosen at compile time.
 //
 // Technique defines (viewer/techniques.py sets them; at most one of the first six):
 //   USE_PARALLAX_OFFSET   parallax (offset) mapping: one depth sample, uv -= V.xy / V.z * d * s
@@ -27,9 +28,17 @@
 //   is kept inside the disc about the entry uv that lies in the entry's chart (radius from
 //   u_chart_map, viewer/charts.py): beyond it the ray runs straight down, so no read crosses into
 //   another chart (or the gutter between charts). Off for tiling texture sets.
+//   curved reference (steep, pom, relief, cone; Oliveira & Policarpo 2005, "An efficient
+//   representation for surface details"): the surface the relief sits on bends away from the
+//   tangent plane by 0.5 * k * s^2 at a lateral distance s (object units), k = dir^T S dir the
+//   normal curvature along the ray's tangent direction (S per vertex, pipeline/geometry/curvature.py,
+//   in the T, B frame of V; > 0 convex). The march compares the map with the ray's depth below that
+//   surface, not below the tangent plane, and a ray that leaves the relief through its top without
+//   meeting the map reports `missed` (the caller discards: the silhouette). docs/TECHNIQUES.md.
 // Tunables (uniforms, never defines, so changing them needs no recompile):
 //   u_height_scale (UV units), u_reference_depth (d0, [0, 1]), u_min_layers, u_max_layers (float
-//   layer counts), u_chart_clamp (on / off),
+//   layer counts), u_chart_clamp (on / off), u_curvature (on / off: the curved reference),
+//   u_displace_scale (object units at depth 1: the curved reference's depth units),
 //   u_refine_steps (binary-search halvings for USE_RELIEF),
 //   u_search_anisotropy (>= 1: see "search footprint" below),
 //   u_cone_steps, u_cone_refine_steps, u_cone_tolerance, u_cone_skip (USE_CONE, see there).
@@ -51,12 +60,21 @@
 // (1 / tan 87 deg ~ 0.05), and a back-facing view (V.z < 0) would march the wrong way.
 #define PARALLAX_MIN_VIEW_Z 0.05
 
+// Curved reference: a ray that leaves the relief having passed within this fraction of a pixel
+// (in depth times the depth range, against the pixel's size on the surface) of the map counts as
+// meeting it where it came closest. Such rays graze a thin relief at the silhouette (a decimated
+// low-poly's relief hugs its surface); whether they meet it is below what the pixel resolves, and
+// dropping them cut single pixels out of silhouettes the high-poly covers (docs/TECHNIQUES.md).
+#define PARALLAX_GRAZE 0.05
+
 uniform float u_height_scale;
 uniform float u_reference_depth;  // depth of the polygon (height 0), normalised [0, 1]
 uniform float u_min_layers;
 uniform float u_max_layers;
 uniform int u_refine_steps;
 uniform float u_search_anisotropy;
+uniform bool u_curvature;         // march below the curved reference surface (the shape passed in)
+uniform float u_displace_scale;   // depth range in object units = u_height_scale / uv per object unit
 
 #if defined(USE_CONE)
 // The cone map: .r = depth (white = deep), .g = e = sqrt(cone ratio) (pipeline/cone.py
@@ -135,10 +153,14 @@ float parallax_lod(sampler2D depth_map, vec2 duv_dx, vec2 duv_dy)
 // hit_depth (out): the ray's depth at the hit, normalised [0, 1] (the depth map's units; times
 // strength * u_height_scale, less u_reference_depth, it is UV units below the polygon): pixel depth
 // offset and shadows use it.
+// shape: the reference surface's shape operator (S_TT, S_TB, S_BB) at the fragment, 1 / object
+// units, in the frame of V (vec3(0.0) or u_curvature off: the flat tangent plane, as before).
 // samples (out): depth-map reads made, for the cost statistics and the heat-map view.
+// missed (out): the ray left the relief through its top without meeting the map (curved reference
+// only; the caller discards the fragment: outside the relief's silhouette).
 // Returns the uv at which the eye ray meets the depth map.
-vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V, float strength,
-                 float chart_r, out float hit_depth, out float samples)
+vec2 parallax_uv_curved(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V, float strength,
+                        float chart_r, vec3 shape, out float hit_depth, out float samples, out bool missed)
 {
     float view_z = max(V.z, PARALLAX_MIN_VIEW_Z);
     float height_scale = u_height_scale * strength;
@@ -146,11 +168,42 @@ vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V,
     vec3 chart = vec3(uv, chart_r);
     samples = 0.0;
     hit_depth = d0;
+    missed = false;
     if (height_scale <= 0.0) return uv;  // faded out (or a flat map): nothing to search
+    // a pixel's size on the surface, UV units (the footprint's short axis: the long one is stretched
+    // by the view's foreshortening)
+    float pixel_uv = min(length(duv_dx), length(duv_dy));
     search_gradients(duv_dx, duv_dy, duv_dx, duv_dy);  // parameters are copies: safe to overwrite
-    // --- reference plane: where the eye ray enters the relief's top (depth 0) ---
-    // the polygon is at depth d0, so the top lies d0 * height_scale above it, towards the eye
-    vec2 top_uv = uv + V.xy / view_z * (d0 * height_scale);
+
+    // --- curved reference: depth below the surface, not below the tangent plane ---
+    // The ray point at tangent-plane depth d lies s = |d - d0| * tan(angle) * D object units from
+    // the fragment's point (D = the depth range in object units), where the reference surface is
+    // 0.5 * k * s^2 below the tangent plane; in depth units its depth below the surface is
+    //   rel(d) = d - bend * (d - d0)^2,   bend = 0.5 * k * tan^2(angle) * D,
+    // and k tan^2 = (V.xy^T S V.xy) / V.z^2 needs no normalised direction. Concave k (< 0) is
+    // taken as 0 (the flat march): a ray there would bend deeper, into a depth range the map's
+    // [0, 1] does not cover at the far side, and the straight ray is the safer model.
+    float bend = 0.0;
+    if (u_curvature) {
+        float k_tan2 = (shape.x * V.x * V.x + 2.0 * shape.y * V.x * V.y + shape.z * V.y * V.y) / (view_z * view_z);
+        bend = 0.5 * max(k_tan2, 0.0) * u_displace_scale * strength;
+    }
+    // The ray is inside the relief while 0 <= rel(d) <= 1. It enters its top (rel = 0) at d_start
+    // (the smaller root, written without the cancellation of (1 - sqrt) / bend: exactly 0 when
+    // bend is 0, so the flat march is unchanged). It reaches the bottom (rel = 1, where every map
+    // meets it) when 1 - 4 bend (1 - d0) >= 0; otherwise it rises again (rel has its maximum
+    // d0 + 1 / (4 bend) < 1 at d - d0 = 1 / (2 bend)) and leaves through the top at d_end.
+    float d_start = d0 - 2.0 * d0 / (1.0 + sqrt(1.0 + 4.0 * bend * d0));
+    float bottom = 1.0 - 4.0 * bend * (1.0 - d0);
+    bool exits = bottom < 0.0;
+    // (1.0 itself when flat: d0 + (1 - d0) can round below it and miss a texel of depth exactly 1)
+    float d_end = exits ? d0 + (1.0 + sqrt(1.0 + 4.0 * bend * d0)) / (2.0 * bend)
+                        : (bend > 0.0 ? d0 + 2.0 * (1.0 - d0) / (1.0 + sqrt(max(bottom, 0.0))) : 1.0);
+
+    // --- reference plane: where the eye ray enters the relief's top ---
+    // the polygon is at depth d0, so the top lies d0 * height_scale above it, towards the eye (on
+    // the curved reference the ray meets the top later, at tangent-plane depth d_start >= 0)
+    vec2 top_uv = uv + V.xy / view_z * ((d0 - d_start) * height_scale);
 
 #if defined(USE_PARALLAX_OFFSET)
     // Parallax mapping: Kaneko et al. 2001, "Detailed shape representation with parallax mapping".
@@ -180,31 +233,58 @@ vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V,
     float layers = u_max_layers;
 #endif
     layers *= strength;  // a faded-out (shallower) map needs proportionally fewer layers
+    // The layers divide the ray's stretch inside the relief, d_start .. d_end (0 .. 1 on the flat
+    // reference). One that leaves through the top can span up to 4 sqrt(1 - d0) of tangent-plane
+    // depth (at the threshold curvature) with no more layers: it only skims the relief, and more
+    // layers there measured no better (Spot's cage) at up to 4 times the reads of pixels that are
+    // then discarded.
+    float span = d_end - d_start;
     // At least one layer (a zero count would divide by zero below), at most the loop bound.
     int layer_count = int(clamp(floor(layers + 0.5), 1.0, float(PARALLAX_MAX_LAYERS)));
-    float layer_step = 1.0 / float(layer_count);
-    // uv shift per layer: the full shift at depth 1 divided into layer_count steps.
+    float layer_step = span / float(layer_count);
+    // uv shift per layer: the shift over the span divided into layer_count steps.
     vec2 uv_step = -V.xy / view_z * (height_scale * layer_step);
 
     // --- linear search from the top: march until the ray is at or below the map ---
+    // ray_depth: tangent-plane depth (what pixel depth offset needs); ray_rel: below the reference
+    // (what the map is compared with; the same on the flat reference). The chart clamp moves only
+    // the reads: the ray's depth below the surface follows its true path, so a ray that leaves its
+    // chart can still leave the relief through the top.
     vec2 ray_uv = chart_clamp(top_uv, chart);
-    float ray_depth = 0.0;
+    float ray_depth = d_start;
+    float ray_rel = 0.0;
     float map_depth = parallax_depth(depth_map, ray_uv, duv_dx, duv_dy);
     samples = 1.0;
     int steps = 0;
+    float closest = map_depth;  // the least gap (map - rel) met so far, for a grazing ray ...
+    int closest_step = 0;       // ... and the layer where it was met
     for (int i = 1; i <= PARALLAX_MAX_LAYERS; ++i) {
-        if (i > layer_count || ray_depth >= map_depth) break;
+        if (i > layer_count || ray_rel >= map_depth) break;
         ray_uv = chart_clamp(top_uv + uv_step * float(i), chart);
         // From the index, not by accumulation: summed steps can stop just short of 1.0 and miss a
         // texel of depth exactly 1.
-        ray_depth = float(i) * layer_step;
+        ray_depth = d_start + float(i) * layer_step;
+        ray_rel = ray_depth - bend * (ray_depth - d0) * (ray_depth - d0);
         map_depth = parallax_depth(depth_map, ray_uv, duv_dx, duv_dy);
         samples += 1.0;
         steps = i;
+        if (map_depth - ray_rel < closest) {
+            closest = map_depth - ray_rel;
+            closest_step = i;
+        }
+    }
+    // Out through the top: the last layer is back at rel = 0, above any map that is not at 0 there
+    // (unless it grazed the map: PARALLAX_GRAZE).
+    missed = exits && ray_rel < map_depth;
+    if (missed && closest * height_scale <= PARALLAX_GRAZE * pixel_uv) {
+        missed = false;
+        ray_uv = chart_clamp(top_uv + uv_step * float(closest_step), chart);
+        hit_depth = d_start + float(closest_step) * layer_step;
+        return ray_uv;
     }
     // Hit on the very first read (the map is at depth 0 here): nothing lies before it to refine.
     hit_depth = ray_depth;
-    if (steps == 0) return ray_uv;
+    if (steps == 0 || missed) return ray_uv;
 
 #if defined(USE_STEEP)
     // Steep parallax mapping: McGuire & McGuire 2005. The first layer below the map, as it is.
@@ -215,8 +295,10 @@ vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V,
     // approximate soft shadows". The ray and the map are both taken as straight between the layer
     // above (before) and the layer below (after) the crossing; their intersection is interpolated.
     vec2 before_uv = chart_clamp(top_uv + uv_step * float(steps - 1), chart);
-    float after = map_depth - ray_depth;  // <= 0: the ray is below the map
-    float before = parallax_depth(depth_map, before_uv, duv_dx, duv_dy) - (ray_depth - layer_step);  // >= 0
+    float before_depth = ray_depth - layer_step;
+    float after = map_depth - ray_rel;  // <= 0: the ray is below the map
+    float before = parallax_depth(depth_map, before_uv, duv_dx, duv_dy)
+                   - (before_depth - bend * (before_depth - d0) * (before_depth - d0));  // >= 0
     samples += 1.0;
     float denominator = after - before;  // <= 0; zero only when both layers touch the map exactly
     float weight = denominator < -1e-6 ? after / denominator : 0.0;
@@ -236,7 +318,7 @@ vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V,
         float mid_depth = 0.5 * (above_depth + below_depth);
         float mid_map = parallax_depth(depth_map, mid_uv, duv_dx, duv_dy);
         samples += 1.0;
-        if (mid_depth >= mid_map) {
+        if (mid_depth - bend * (mid_depth - d0) * (mid_depth - d0) >= mid_map) {
             below_uv = mid_uv;
             below_depth = mid_depth;
         } else {
@@ -272,7 +354,18 @@ vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V,
     //     is longer than the cone step, but never more than u_cone_skip texels of uv travel beyond
     //     (a feature thinner than that can be missed there, as between two POM layers);
     //   - the refinement is false position (Illinois) on the filtered depth map instead of plain
-    //     bisection, ending within the tolerance.
+    //     bisection, ending within the tolerance;
+    //   - the curved reference: p.z is the tangent-plane depth, the gap is taken from rel(p.z),
+    //     and a step is sized with the path's slope in rel per unit p.z, 1 - 2 bend (p.z - d0),
+    //     at p (below). The path is straight in (uv, p.z); in (uv, rel) it bends upwards (bend >= 0),
+    //     so its slope only falls along the step: it stays above the straight line of p's slope.
+    //     The step that line may take inside the cone, ratio * (gap - slope dz) >= ray_ratio dz,
+    //     i.e. dz = ratio * gap / (ray_ratio + ratio * slope) (slope clamped at 0 where the ray
+    //     rises), covers the same uv, and the true path is nowhere deeper along it: it never goes
+    //     further into the cone's surroundings than a straight ray the chapter's step is safe for.
+    //     With bend = 0 the slope is 1, the chapter's step. (Crossing and recrossing a feature
+    //     inside one step would need a feature thinner than bend * dz^2, a fraction of a texel.)
+    //     A ray that passes d_end (back at the top) without meeting the map has missed.
     vec3 ds = vec3(-V.xy / view_z * height_scale, 1.0);
     float ray_ratio = length(ds.xy);  // UV units per unit depth, like the cone ratio
     vec2 texels = vec2(textureSize(u_cone_map, 0));
@@ -280,18 +373,28 @@ vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V,
     float tolerance = max(u_cone_tolerance, 1e-3) * texel;  // UV units
     // the most a secant step may add, as ray depth (1e-6: a head-on ray moves no uv at all)
     float max_skip = u_cone_skip * texel / max(ray_ratio, 1e-6);
-    vec3 p = vec3(top_uv, 0.0);  // the ray itself; its reads are pulled onto the chart disc
+    vec3 p = vec3(top_uv, d_start);  // the ray itself; its reads are pulled onto the chart disc
     vec3 above = p;          // last point known to be above the map ...
     float above_gap = 0.0;   // ... and the map's depth there minus the ray's (> 0)
     float gap = 0.0;         // the same at p (<= 0 once p is below the map)
     float last_step = 0.0;   // ray depth moved by the last step
     bool found = false;
     bool jumped = false;
+    vec3 closest = p;          // where the gap was least, for a grazing ray (PARALLAX_GRAZE) ...
+    float closest_gap = 1e9;   // ... and that gap
     for (int i = 0; i < PARALLAX_MAX_LAYERS; ++i) {
         if (i >= u_cone_steps) break;
+        if (exits && p.z >= d_end) {
+            missed = true;  // back above the relief's top: nothing met
+            break;
+        }
         vec2 cone = textureLod(u_cone_map, chart_clamp(p.xy, chart), 0.0).rg;
         samples += 1.0;
-        gap = cone.r - p.z;
+        gap = cone.r - (p.z - bend * (p.z - d0) * (p.z - d0));
+        if (gap < closest_gap) {
+            closest_gap = gap;
+            closest = p;
+        }
         if (gap <= 0.0) {
             found = i > 0;  // below the map at the very start (depth 0 there): the hit is the top uv
             break;
@@ -301,7 +404,8 @@ vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V,
             break;
         }
         float ratio = cone.g * cone.g;  // decode_cone: ratio = e * e
-        float t = ratio * gap / (ray_ratio + ratio);
+        float slope = max(1.0 - 2.0 * bend * (p.z - d0), 0.0);  // d rel / d p.z at p: 1 when flat
+        float t = ratio * gap / (ray_ratio + ratio * slope);
         if (i > 0 && !jumped && gap < above_gap)
             t = max(t, min(gap * last_step / (above_gap - gap), max_skip));  // secant step
         above = p;
@@ -323,7 +427,8 @@ vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V,
             p = mix(above, below, w);
             float span = (below.z - above.z) * ray_ratio;  // the bracket's length in uv
             if (i >= u_cone_refine_steps || span <= tolerance || (1.0 - w) * span <= 0.5 * tolerance) break;
-            gap = parallax_depth(depth_map, chart_clamp(p.xy, chart), duv_dx, duv_dy) - p.z;
+            gap = parallax_depth(depth_map, chart_clamp(p.xy, chart), duv_dx, duv_dy)
+                  - (p.z - bend * (p.z - d0) * (p.z - d0));
             samples += 1.0;
             if (gap <= 0.0) {
                 below = p;
@@ -339,10 +444,24 @@ vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V,
             if (abs(gap) * ray_ratio <= 0.25 * tolerance) break;  // on the map, within the tolerance
         }
     }
+    if (missed && closest_gap * height_scale <= PARALLAX_GRAZE * pixel_uv) {
+        missed = false;
+        p = closest;
+    }
     hit_depth = p.z;
     return chart_clamp(p.xy, chart);
 
 #else
     return uv;  // no technique: the surface as it is
 #endif
+}
+
+// parallax_uv_curved() on the flat tangent plane: the march of the lecture's plane (and of
+// callers that have no curvature, e.g. the three.js page).
+vec2 parallax_uv(sampler2D depth_map, vec2 uv, vec2 duv_dx, vec2 duv_dy, vec3 V, float strength,
+                 float chart_r, out float hit_depth, out float samples)
+{
+    bool missed;
+    return parallax_uv_curved(depth_map, uv, duv_dx, duv_dy, V, strength, chart_r, vec3(0.0), hit_depth,
+                              samples, missed);
 }

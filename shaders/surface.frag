@@ -25,6 +25,7 @@ in vec4 v_tangent;
 in vec2 v_uv;
 in vec3 v_view_ts;
 in vec3 v_light_ts;
+in vec3 v_shape;   // shape operator in the tangent frame, 1 / object units (surface.vert)
 
 uniform sampler2D u_albedo_map;   // linear RGB (decoded from sRGB on upload)
 uniform sampler2D u_normal_map;   // linear, rgb = n * 0.5 + 0.5, green per u_green_sign
@@ -38,7 +39,7 @@ uniform float u_heat_max;         // sample count shown as red in DEBUG_SAMPLES
 #ifdef USE_DEPTH_OFFSET
 uniform mat4 u_view_proj;
 uniform vec3 u_eye;
-uniform float u_displace_scale;   // object units at depth 1 = height_scale_uv / uv_per_object_unit
+// u_displace_scale (object units at depth 1) is declared by parallax.glsl
 #endif
 
 layout(location = 0) out vec4 out_color;  // sRGB-encoded colour; alpha 1 = drawn, 0 = background
@@ -65,7 +66,13 @@ void main()
     lod = parallax_lod(u_depth_map, duv_dx, duv_dy);
     strength = lod_fade_strength(lod);
     chart_r = chart_radius(v_uv);
-    uv = parallax_uv(u_depth_map, v_uv, duv_dx, duv_dy, V, strength, chart_r, hit_depth, samples);
+    bool missed = false;
+    uv = parallax_uv_curved(u_depth_map, v_uv, duv_dx, duv_dy, V, strength, chart_r, v_shape, hit_depth,
+                            samples, missed);
+    // the eye ray left the relief over the curved reference without meeting it: outside the
+    // relief's silhouette (the low-poly covers more than the surface it stands for)
+    if (missed)
+        discard;
     if (u_discard_outside && (any(lessThan(uv, vec2(0.0))) || any(greaterThan(uv, vec2(1.0)))))
         discard;
 #endif

@@ -15,6 +15,11 @@ in vec3 in_position;   // object space = world space (the camera orbits the obje
 in vec3 in_normal;     // unit smooth normal
 in vec2 in_uv;         // OpenGL UVs: (0, 0) bottom-left, v up
 in vec4 in_tangent;    // xyz unit tangent along +u; w = +-1, B = w * cross(N, T)
+// shape operator (S_TT, S_TB, S_BB) of the surface in this vertex's T, B frame, 1 / object units,
+// > 0 convex (pipeline/geometry/curvature.py, welded across UV seams); the parallax march's curved
+// reference. Meshes drawn without it (the plane's grid, the displaced and high-poly meshes) read
+// the attribute's default, 0: flat.
+in vec3 in_curvature;
 
 uniform mat4 u_view_proj;
 uniform vec3 u_eye;     // camera position, world
@@ -33,6 +38,7 @@ out vec4 v_tangent;
 out vec2 v_uv;
 out vec3 v_view_ts;    // towards the eye, tangent space, unnormalised (linear over a flat triangle)
 out vec3 v_light_ts;   // towards the light, tangent space, unnormalised
+out vec3 v_shape;      // in_curvature, interpolated (in the interpolated frame of v_view_ts)
 
 void main()
 {
@@ -47,5 +53,6 @@ void main()
     v_uv = in_uv;
     v_view_ts = world_to_tangent(tbn, u_eye - position);
     v_light_ts = world_to_tangent(tbn, u_light - position);
+    v_shape = in_curvature;
     gl_Position = u_view_proj * vec4(position, 1.0);
 }

@@ -122,6 +122,8 @@ def test_outputs_formats_and_glb(plane_bake):
         "load",
         "unwrap",
         "tangents",
+        "bvh",
+        "probes",
         "raster",
         "rays",
         "shading",
@@ -257,10 +259,11 @@ def test_real_teapot_unwrap_path(tmp_path):
     missed = read_image(os.path.join(m["_dir"], "misses.png"))[:, :, 0].reshape(-1)[f["index"]] > 0.5
     hole_distance = np.linalg.norm(f["P"][:, None] - TEAPOT_HOLES[None], axis=2).min(1)
     # the misses lie over the cut holes (rays from texels a little beyond the cut radius slant in:
-    # measured up to 0.42) or at the spout's own open end (x > 2.8, y ~ 2.46: 12 of 200 measured)
+    # measured up to 0.42) or at the spout's own open end (x > 2.8, y ~ 2.46: 12 of 200 measured),
+    # and a few hits rejected as skimming where the handle and the lid meet the body (3 measured)
     spout_end = (f["P"][:, 0] > 2.8) & (f["P"][:, 1] > 2.3)
     stray = missed & (hole_distance > TEAPOT_HOLE_RADIUS + 0.15) & ~spout_end
-    assert missed.sum() > 100 and stray.sum() <= 2, f["P"][stray]
+    assert missed.sum() > 100 and stray.sum() <= 4, f["P"][stray]
     # away from the holes the low-poly decimates the same surface: heights at the decimation error
     # (99th percentile measured 0.011, 0.2 % of the teapot's size)
     h = read_image(os.path.join(m["_dir"], "height.exr"))[:, :, 0].reshape(-1)[f["index"]]

@@ -49,36 +49,64 @@ def test_depth_range_comes_from_the_surface(name, tmp_path):
     assert st["coverage"] > 0.5 and m["inputs"]["low"]["max_chart_area"] == 0.0
 
 
-@pytest.mark.parametrize("name", ["teapot.obj", "spot/spot_triangulated.obj"])
-def test_atlas_covers_most_of_the_texture(name):
-    """At 2048², xatlas choosing the scale on a 1024 packing: >= 60 % of the texel centres covered
-    (35 % with the old fixed half-fill scale); measured 0.628 / 0.629."""
+def test_teapot_depth_range_at_1024(tmp_path):
+    """At 1024² the teapot's range was 2.69 x its robust range: rays leaving the decimated
+    spout's folded rim within 15° of their faces' planes hit its lip 0.03 away. The clearance
+    test rejects them (stats.stray_test.skimming); what is left, at most 2.1 x, is the lid knob's
+    underside and the lid's rim, real geometry (docs/BAKING.md)."""
+    m = bake(BakeConfig(high=str(mesh_file("teapot.obj")), out=str(tmp_path / "a"), resolution=1024, quiet=True))
+    h = accepted_heights(m)
+    lo, hi = np.percentile(h, [0.1, 99.9])
+    assert (h.max() - h.min()) <= 2.1 * (hi - lo), (h.min(), h.max(), lo, hi)
+    assert m["stats"]["stray_test"]["skimming"]["rejected"] > 0 and m["stats"]["miss_rate"] < 0.001
+
+
+@pytest.mark.parametrize(
+    "name, faces",
+    [
+        ("teapot.obj", 2000),
+        ("teapot.obj", 3000),
+        ("spot/spot_triangulated.obj", 2000),
+        ("spot/spot_triangulated.obj", 3000),
+        ("bumpy-cube.obj", 2000),
+        ("bumpy-cube.obj", 3000),
+        ("spot/spot_control_mesh.obj", None),
+    ],
+)
+def test_atlas_covers_most_of_the_texture(name, faces):
+    """At 2048², with the default options: >= 60 % of the texel centres covered (35 % with the old
+    fixed half-fill scale, 0.59 on the spot cage with one packing); measured 0.684 / 0.659 (teapot),
+    0.654 / 0.666 (spot), 0.624 / 0.661 (bumpy cube) at 2000 / 3000 faces, 0.662 on the cage."""
     from pipeline.bake.unwrap import covered_fraction, unwrap
 
     mesh = load_mesh(mesh_file(name))
-    pos, faces = decimate(mesh.positions, mesh.faces, 2000)
-    vmap, new_faces, uvs, stats = unwrap(pos, faces, smooth_normals(pos, faces), 2048)
+    pos, tri = (mesh.positions, mesh.faces) if faces is None else decimate(mesh.positions, mesh.faces, faces)
+    vmap, new_faces, uvs, stats = unwrap(pos, tri, smooth_normals(pos, tri), 2048)
     assert covered_fraction(uvs, new_faces, 2048) >= 0.60, stats
-    assert uvs.min() >= 0 and uvs.max() <= 1 and np.array_equal(np.sort(np.unique(vmap)), np.unique(faces))
-    assert 0.5 < stats["atlas_utilization"] <= 1.0 and stats["pack_resolution"] == 1024
+    assert uvs.min() >= 0 and uvs.max() <= 1 and np.array_equal(vmap[new_faces], tri)
+    assert 0.5 < stats["atlas_utilization"] <= 1.0 and stats["pack_resolution"] <= 1024
+    assert stats["pack_padding"] >= 4 and stats["uv_quality"] == "fast"
 
 
 @pytest.mark.parametrize("name", ["teapot.obj", "spot/spot_triangulated.obj"])
 def test_atlas_does_not_depend_on_units(name):
     """The same decimated mesh in units 100 x larger (metres instead of centimetres): xatlas' own
     scale estimate saturates on small meshes and packed spot into a tenth of the atlas (0.10 covered
-    before, teapot 0.35); the unwrap scales small meshes up and fills an underfilled atlas, so the
-    coverage stays >= 0.60 at 2048² (measured 0.629 / 0.613, as at unit scale 0.629 / 0.628)."""
+    before, teapot 0.35); the unwrap scales every mesh to the same surface area first, so the
+    coverage is that of the unit-scale mesh (>= 0.60 at 2048²)."""
     from pipeline.bake.unwrap import covered_fraction, unwrap
 
     mesh = load_mesh(mesh_file(name))
     pos, faces = decimate(mesh.positions, mesh.faces, 2000)
+    unit = unwrap(pos, faces, smooth_normals(pos, faces), 2048)
     pos = pos * 0.01
     vmap, new_faces, uvs, stats = unwrap(pos, faces, smooth_normals(pos, faces), 2048)
-    assert covered_fraction(uvs, new_faces, 2048) >= 0.60, stats
-    assert stats["position_scale"] > 1.0 or stats["fill_scale"] > 1.0
-    assert uvs.min() >= 0 and uvs.max() <= 1 and np.array_equal(np.sort(np.unique(vmap)), np.unique(faces))
-    # texels per unit are reported in the mesh's own units: 100 x those of the unit-scale mesh's range
+    covered = covered_fraction(uvs, new_faces, 2048)
+    assert covered >= 0.60 and covered == pytest.approx(covered_fraction(unit[2], unit[1], 2048), abs=0.01), stats
+    assert stats["position_scale"] == pytest.approx(100 * unit[3]["position_scale"], rel=1e-6)
+    assert uvs.min() >= 0 and uvs.max() <= 1 and np.array_equal(vmap[new_faces], faces)
+    # texels per unit are reported in the mesh's own units: 100 x those at unit scale
+    assert stats["texels_per_unit"] == pytest.approx(100 * unit[3]["texels_per_unit"], rel=0.05)
     extent = np.ptp(pos, axis=0).max()
     assert 0.2 * 2048 / extent < stats["texels_per_unit"] < 5 * 2048 / extent
 
@@ -125,7 +153,11 @@ def test_spot_on_its_control_mesh_misses_under_one_percent(tmp_path):
             high=str(high), low=str(low), out=str(tmp_path / "b"), resolution=256, quiet=True, miss_fallback="none"
         )
     )
-    assert off["stats"]["fallback_closest"] == 0 and off["stats"]["miss_rate"] == pytest.approx(st["ray_miss_rate"])
+    # without the fallback, the misses are the rays' and the rejected hits (near the ears, rays
+    # from the head meet the high-poly inside the cage's ears: that part's relief)
+    o = off["stats"]
+    assert o["fallback_closest"] == 0
+    assert o["miss_rate"] == pytest.approx(o["ray_miss_rate"] + o["rejected_strays"] / o["covered"])
 
 
 @pytest.fixture(scope="module")

@@ -1,11 +1,12 @@
-"""Decimation backends: both reach the face budget and stay on the surface; fast welds split vertices."""
+"""Decimation backends: each reaches the face budget and stays on the surface; fast welds split
+vertices; the hybrid keeps a closed surface closed and stays as close to the high-poly as pymeshlab."""
 
 import json
 
 import numpy as np
 import pytest
 
-from pipeline.bake.lowpoly import decimate
+from pipeline.bake.lowpoly import HYBRID_MIN_FACES, INTERMEDIATE_RATIO, _drop_fins, decimate, resolve_decimator
 from pipeline.errors import UserError
 
 
@@ -16,7 +17,44 @@ def _sphere(subdivisions=4):
     return np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
 
 
-@pytest.mark.parametrize("decimator", ["pymeshlab", "fast"])
+def _bumped_sphere(subdivisions, amplitude=0.03, frequency=16.0):
+    """The unit icosphere with each vertex u moved to (1 + a sin(f u_x) sin(f u_y) sin(f u_z)) u."""
+    v, f = _sphere(subdivisions)
+    u = v / np.linalg.norm(v, axis=1, keepdims=True)
+    r = 1.0 + amplitude * np.prod(np.sin(frequency * u), axis=1)
+    return u * r[:, None], f
+
+
+def _hausdorff(high_p, high_f, low_p, low_f, samples=50_000):
+    """(low->high max, mean, high->low max, mean): pymeshlab's sampled Hausdorff distance, object units."""
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=high_p, face_matrix=high_f.astype(np.int32)))
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=low_p, face_matrix=low_f.astype(np.int32)))
+    out = []
+    for sampled, target in ((1, 0), (0, 1)):
+        r = ms.get_hausdorff_distance(
+            sampledmesh=sampled, targetmesh=target, samplevert=True, sampleedge=True, sampleface=True, samplenum=samples
+        )
+        out += [r["max"], r["mean"]]
+    return np.array(out)
+
+
+def _assert_closed_oriented(faces):
+    """Every directed edge once and its reverse once: closed, manifold along edges, consistently wound."""
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    uniq = np.unique(directed, axis=0)
+    assert len(uniq) == len(directed)  # no directed edge twice
+    assert len(np.unique(np.concatenate([uniq, uniq[:, ::-1]]), axis=0)) == len(uniq)  # each has its reverse
+
+
+@pytest.fixture(scope="module")
+def bumped():
+    return _bumped_sphere(6)  # 81,920 faces, bumps 0.03 high 0.2 apart
+
+
+@pytest.mark.parametrize("decimator", ["pymeshlab", "fast", "hybrid"])
 def test_decimation_keeps_the_sphere(decimator):
     pytest.importorskip("fast_simplification")
     v, f = _sphere()
@@ -45,41 +83,82 @@ def test_fast_welds_split_vertices():
     assert (counts == 2).all()
 
 
+def test_hybrid_keeps_a_closed_surface_closed(bumped):
+    v, f = bumped
+    lp, lf = decimate(v, f, 700, "hybrid", intermediate_faces=3000)
+    assert abs(len(lf) - 700) <= 2
+    _assert_closed_oriented(lf)
+    assert len(lp) - len(lf) * 3 // 2 + len(lf) == 2  # Euler characteristic: still a sphere
+    assert len(np.unique(lf)) == len(lp)
+
+
+def test_hybrid_is_as_close_to_the_high_poly_as_pymeshlab(bumped):
+    """Measured (fractions of pymeshlab's distance; low->high max, mean, high->low max, mean): hybrid
+    0.59 0.88 0.65 0.84; fast alone 1.32 1.20 1.27 1.25, which these bounds reject."""
+    v, f = bumped
+    reference = _hausdorff(v, f, *decimate(v, f, 2000, "pymeshlab"))
+    lp, lf = decimate(v, f, 2000, "hybrid")  # intermediate: 8 x 2000
+    assert abs(len(lf) - 2000) <= 2
+    ratio = _hausdorff(v, f, lp, lf) / reference
+    assert ratio[[0, 2]].max() < 1.25 and ratio[[1, 3]].max() < 1.1, ratio
+
+
+def test_hybrid_without_room_for_the_first_stage_is_pymeshlab():
+    v, f = _bumped_sphere(4)
+    lp, lf = decimate(v, f, 600, "hybrid", intermediate_faces=len(f))
+    mp, mf = decimate(v, f, 600, "pymeshlab")
+    assert np.array_equal(lf, mf) and np.array_equal(lp, mp)
+    with pytest.raises(UserError, match="below the target"):
+        decimate(v, f, 600, "hybrid", intermediate_faces=599)
+
+
+def test_auto_resolves_by_face_count():
+    assert resolve_decimator("auto", HYBRID_MIN_FACES + 1, 3000) == ("hybrid", INTERMEDIATE_RATIO * 3000)
+    assert resolve_decimator("auto", HYBRID_MIN_FACES, 3000) == ("pymeshlab", None)
+    # a target so large that the intermediate count reaches the input's: pymeshlab alone
+    big = HYBRID_MIN_FACES * 4
+    assert resolve_decimator("auto", big, big // INTERMEDIATE_RATIO) == ("pymeshlab", None)
+    assert resolve_decimator("hybrid", 10, 3) == ("hybrid", 3 * INTERMEDIATE_RATIO)
+    assert resolve_decimator("fast", 10**7, 3000) == ("fast", None)
+
+
+def test_fins_and_repeats_reduce_to_their_net_winding():
+    # an octahedron, one face repeated, one folded onto itself (the same vertices wound back)
+    octa = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+    faces = np.concatenate([octa, [[2, 4, 0], [0, 4, 1], [4, 0, 1]]])
+    kept = _drop_fins(faces)
+    assert np.array_equal(kept, octa)  # the repeat (a rotation of face 0) and both faces of the fin go
+    fin_and_a_third = np.concatenate([octa, [[0, 4, 1], [4, 0, 1], [1, 0, 4]]])
+    assert np.array_equal(_drop_fins(fin_and_a_third), np.concatenate([octa, [[0, 4, 1]]]))
+    _assert_closed_oriented(kept)
+
+
 def test_unknown_decimator():
     v, f = _sphere(2)
     with pytest.raises(UserError, match="decimator"):
         decimate(v, f, 100, "quick")
 
 
-def test_cli_decimator_fast(tmp_path):
-    pytest.importorskip("fast_simplification")
+@pytest.mark.parametrize(
+    "subdivisions, option, resolved, intermediate",
+    [
+        (5, "fast", "fast", None),
+        (5, None, "pymeshlab", None),  # 20,480 faces: auto keeps pymeshlab
+        (7, None, "hybrid", 300 * INTERMEDIATE_RATIO),  # 327,680 faces: auto takes the hybrid
+    ],
+)
+def test_cli_records_the_resolved_decimator(tmp_path, subdivisions, option, resolved, intermediate):
     from bench.meshes import write_ply
     from parallax.cli import main
 
-    v, f = _sphere(5)
-    v = v * (1.0 + 0.02 * np.sin(7 * v[:, :1]))
+    v, f = _bumped_sphere(subdivisions, 0.02, 7.0)
     high = tmp_path / "high.ply"
     write_ply(high, v.astype(np.float32), f)
     out = tmp_path / "asset"
-    assert (
-        main(
-            [
-                "bake",
-                str(high),
-                "--target-faces",
-                "300",
-                "--decimator",
-                "fast",
-                "--out",
-                str(out),
-                "--resolution",
-                "64",
-                "--quiet",
-            ]
-        )
-        == 0
-    )
+    args = ["bake", str(high), "--target-faces", "300", "--out", str(out), "--resolution", "64", "--quiet"]
+    assert main(args + (["--decimator", option] if option else [])) == 0
     manifest = json.loads((out / "asset.json").read_text())
-    assert manifest["config"]["decimator"] == "fast"
-    assert manifest["inputs"]["low"]["decimator"] == "fast"
+    assert manifest["config"]["decimator"] == (option or "auto")
+    low = manifest["inputs"]["low"]
+    assert (low["decimator"], low["intermediate_faces"]) == (resolved, intermediate)
     assert abs(manifest["files"]["mesh"]["faces"] - 300) <= 40  # after the unwrap's seam splits: faces stay

@@ -80,6 +80,8 @@ def test_nearest_source_against_its_definition(padding):
 def test_scipy_fallback_is_the_same(monkeypatch):
     from pipeline.geometry import padding
 
+    compiled = pytest.importorskip("pipeline.geometry._kernels", reason="the compiled kernels are not built")
+    assert padding._kernels() is compiled
     rng = np.random.default_rng(5)
     source = rng.random((80, 120)) < 0.01
     fill_a, fill_b = np.zeros_like(source), np.zeros_like(source)

@@ -1,11 +1,12 @@
-"""The compiled raster loop against the numpy path: the same samples, owners and barycentrics, bit for bit."""
+"""The compiled raster loop (pipeline.geometry._kernels, Cython) against the numpy path: the same samples,
+owners and barycentrics, bit for bit."""
 
 import numpy as np
 import pytest
 
 from pipeline.geometry.raster import rasterize
 
-raster_kernel = pytest.importorskip("pipeline.geometry.raster_kernel")
+raster_kernel = pytest.importorskip("pipeline.geometry._kernels", reason="the compiled kernels are not built")
 
 
 def _triangles(seed, m=300):

@@ -1,4 +1,5 @@
-"""The ray backend's compiled packet kernel against its ctypes path and embreex: the same answers."""
+"""The ray backend's compiled packet kernel (pipeline.bake._kernels, Cython) against its ctypes path
+and embreex: the same answers."""
 
 import numpy as np
 import pytest
@@ -22,8 +23,10 @@ def _sphere_rays(k=5000, seed=1):
 
 @pytest.fixture(scope="module")
 def scene_and_rays():
-    if rays._direct_library() is None or rays._compiled_kernel() is None:
-        pytest.skip("the direct Embree library or numba is unavailable")
+    compiled = pytest.importorskip("pipeline.bake._kernels", reason="the compiled kernels are not built")
+    if rays._direct_library() is None:
+        pytest.skip("the direct Embree library is unavailable")
+    assert rays._compiled_kernel() is compiled  # the extension passed its check against the ctypes path
     v, f, o, d, tfar = _sphere_rays()
     return RayScene(v, f, threads=2), o, d, tfar
 

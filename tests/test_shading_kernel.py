@@ -1,5 +1,5 @@
-"""The compiled per-sample shading against its numpy path: the same bits, on rays that hit, miss,
-face away, fold onto the horizon, and frames that degenerate."""
+"""The compiled per-sample shading (pipeline.bake._kernels, Cython) against its numpy path: the same
+bits, on rays that hit, miss, face away, fold onto the horizon, and frames that degenerate."""
 
 import numpy as np
 import pytest
@@ -8,6 +8,8 @@ from pipeline.bake.kernels import shading_kernel
 from pipeline.bake.rays import RayScene
 from pipeline.bake.sampling import SampleShader
 from pipeline.geometry.normals import face_cross, smooth_normals
+
+extension = pytest.importorskip("pipeline.bake._kernels", reason="the compiled kernels are not built")
 
 
 class _Low:
@@ -56,8 +58,7 @@ def _setup(seed, cage, facing):
 @pytest.mark.parametrize("seed", [1, 2])
 def test_compiled_shading_is_the_numpy_shading(cage, facing, seed):
     kernel = shading_kernel()
-    if kernel is None:
-        pytest.skip("numba is unavailable")
+    assert kernel is extension
     shader, face, bary, valid = _setup(seed, cage, facing)
     ref = shader._shade_numpy(face, bary, valid, _timer)
     back_ref, shader.backfacing = shader.backfacing, 0
@@ -78,8 +79,7 @@ def test_compiled_store_is_the_numpy_store(normal_y, monkeypatch):
     from pipeline.bake import kernels
     from pipeline.bake.sampling import TexelGrid
 
-    if shading_kernel() is None:
-        pytest.skip("numba is unavailable")
+    assert shading_kernel() is extension
     rng = np.random.default_rng(4)
     H, W, t0, t1 = 40, 30, 8, 20
     n = (t1 - t0) * W
@@ -115,8 +115,7 @@ def test_compiled_post_process_is_the_numpy_one(normal_y, shape, flat, monkeypat
     from pipeline.bake import kernels
     from pipeline.bake.sampling import post_process
 
-    if shading_kernel() is None:
-        pytest.skip("numba is unavailable")
+    assert shading_kernel() is extension
     rng = np.random.default_rng(sum(shape))
     H, W = shape
     low = _LowUV(rng, 20)

@@ -206,36 +206,83 @@ def test_a_reference_mesh_stored_in_the_asset_is_used(gl_ctx, spot_control, tmp_
         )
 
 
-def test_pom_on_the_control_mesh_against_the_high_poly(gl_ctx, spot_control):
-    """Measured (256² bake, 160 px, 60 deg, mean of azimuths 0/90/180/270), SSIM vs the high-poly:
-    normal 0.635, pom 0.635, pom ignoring d0 0.606, pom without the chart clamp 0.630 (displaced,
-    at 256 px: 0.90). The cage lies far from the surface (its silhouette dominates the error), so parallax
-    only moves where the normal map is read: pom ties normal mapping, and both the reference
-    plane and the chart clamp are needed for that."""
+def test_pom_and_cone_on_the_control_mesh_beat_normal_mapping_against_the_high_poly(gl_ctx, spot_control):
+    """The cage lies outside the high-poly, so a fifth of its pixels have no high-poly behind
+    them. Marching below the curved reference (the cage's per-vertex curvature), the rays there
+    leave the relief through its top and are discarded: the silhouette moves onto the high-poly's.
+    Measured (256² bake, 160 px, mean of azimuths 0/90/180/270, SSIM vs the high-poly over the
+    union of both coverages; 30 / 60 deg): normal 0.6196 / 0.6330, pom 0.7546 / 0.7583, cone
+    0.7553 / 0.7574; curvature off: pom 0.6195 / 0.6331 (the tie with normal mapping there was
+    before), cone 0.6194 / 0.6328; pom ignoring d0 0.36 / 0.39, pom without the chart clamp
+    0.71 / 0.70. Covered pixels at 60 deg: high-poly 5183, normal 6493, pom 5413, cone 5476."""
     scene = flat_albedo_scene(load_scene(str(spot_control)))
     high = load_high(mesh_file(HIGH), scene.manifest).mesh
     variants = {
         "normal": ("normal", RenderSettings()),
         "pom": ("pom", RenderSettings()),
+        "cone": ("cone", RenderSettings()),
+        "pom flat": ("pom", RenderSettings(curvature=False)),
+        "cone flat": ("cone", RenderSettings(curvature=False)),
         "ignored": ("pom", RenderSettings(reference_depth=0.0)),
         "loose": ("pom", RenderSettings(chart_clamp=False)),
     }
-    scores = {k: [] for k in variants}
     renderer = Renderer(gl_ctx, scene, high=high)
     try:
-        for azimuth in (0.0, 90.0, 180.0, 270.0):
-            camera = scene.camera(60.0, azimuth, fit=True)
-            reference = render_offscreen(renderer, "high", camera, (160, 160))
-            for key, (name, settings) in variants.items():
-                scores[key].append(
-                    covered_ssim(render_offscreen(renderer, name, camera, (160, 160), settings), reference)
-                )
+        for angle in (30.0, 60.0):
+            scores = {k: [] for k in variants}
+            covered = {k: [] for k in (*variants, "high")}
+            for azimuth in (0.0, 90.0, 180.0, 270.0):
+                camera = scene.camera(angle, azimuth, fit=True)
+                reference = render_offscreen(renderer, "high", camera, (160, 160))
+                covered["high"].append(reference.coverage.sum())
+                for key, (name, settings) in variants.items():
+                    image = render_offscreen(renderer, name, camera, (160, 160), settings)
+                    scores[key].append(covered_ssim(image, reference))
+                    covered[key].append(image.coverage.sum())
+            mean = {k: float(np.mean(v)) for k, v in scores.items()}
+            pixels = {k: float(np.mean(v)) for k, v in covered.items()}
+            # the issue's target, by a wide margin (measured +0.12 .. +0.14)
+            assert mean["pom"] >= mean["normal"] + 0.08 and mean["cone"] >= mean["normal"] + 0.08, (angle, mean)
+            # what the curvature buys: without it both tie with normal mapping
+            assert abs(mean["pom flat"] - mean["normal"]) < 0.005 and abs(mean["cone flat"] - mean["normal"]) < 0.005
+            assert mean["pom"] > mean["pom flat"] + 0.08 and mean["cone"] > mean["cone flat"] + 0.08, (angle, mean)
+            # the silhouette: normal mapping and the flat march draw every cage pixel; the curved
+            # march comes within a fifth of that excess of the high-poly's coverage
+            assert pixels["pom flat"] == pixels["normal"] > 1.2 * pixels["high"], (angle, pixels)
+            for key in ("pom", "cone"):
+                assert abs(pixels[key] - pixels["high"]) < 0.25 * (pixels["normal"] - pixels["high"]), (angle, pixels)
+            # the reference plane and the chart clamp are still needed
+            assert mean["pom"] > mean["ignored"] + 0.2, (angle, mean)
+            assert mean["pom"] > mean["loose"] + 0.03, (angle, mean)
     finally:
         renderer.release()
-    mean = {k: float(np.mean(v)) for k, v in scores.items()}
-    assert mean["pom"] >= mean["normal"] - 0.005, mean
-    assert mean["pom"] > mean["ignored"] + 0.02, mean
-    assert mean["pom"] > mean["loose"] + 0.003, mean
+
+
+def test_every_technique_draws_the_curved_cage(gl_ctx, spot_control):
+    """With the curvature on (the default) the techniques that ignore it (parallax offset,
+    offset limiting) keep drawing every cage pixel, the marching ones drop the silhouette, and
+    shadows and pixel depth offset work on top of the curved march (no GL error, same outline)."""
+    scene = flat_albedo_scene(load_scene(str(spot_control)))
+    camera = scene.camera(60.0, 90.0, fit=True)
+    renderer = Renderer(gl_ctx, scene)
+    try:
+        base = render_offscreen(renderer, "normal", camera, (96, 96)).coverage
+        for name in ("parallax", "parallax-limited"):
+            assert np.array_equal(render_offscreen(renderer, name, camera, (96, 96)).coverage, base), name
+        pom = render_offscreen(renderer, "pom", camera, (96, 96))
+        assert pom.coverage.sum() < 0.95 * base.sum() and not (pom.coverage & ~base).any()
+        for name in ("steep", "steep-adaptive", "relief", "cone"):
+            coverage = render_offscreen(renderer, name, camera, (96, 96)).coverage
+            assert (coverage ^ pom.coverage).sum() < 0.05 * pom.coverage.sum(), name
+        extras = RenderSettings(shadows=True, depth_offset=True)
+        for name in ("pom", "cone"):
+            image = render_offscreen(renderer, name, camera, (96, 96), extras)
+            plain = render_offscreen(renderer, name, camera, (96, 96))
+            assert (image.coverage ^ plain.coverage).sum() <= 2, name
+            assert np.abs(image.color - plain.color)[image.coverage & plain.coverage].max() > 0.05, name  # shadows
+        assert gl_ctx.error == "GL_NO_ERROR"
+    finally:
+        renderer.release()
 
 
 # --- the displaced reference on a multi-chart bake ------------------------------------------------
@@ -391,10 +438,12 @@ def teapot_decimated(tmp_path_factory):
 
 def test_pom_and_cone_are_no_worse_than_normal_mapping_on_the_decimated_teapot(gl_ctx, teapot_decimated):
     """Against the high-poly, the manifest's height scale and d0, 30 and 60 deg, mean of 4 azimuths
-    (measured at 128 px: normal 0.94034 / 0.95713, pom 0.94035 / 0.95715, cone 0.94034 / 0.95715,
-    pom ignoring d0 0.94020 / 0.95696; a 1024² bake at 256 px: normal 0.93430 / 0.95046, pom
-    0.93432 / 0.95049, cone 0.93433 / 0.95046). The relief of a decimation is thin (d0 = 0.67,
-    0.0057 uv), so parallax changes little, but it must not lose; ignoring d0 does."""
+    (measured at 128 px, curvature on: normal 0.94034 / 0.95713, pom 0.94035 / 0.95715, cone
+    0.94034 / 0.95715, the same with the curvature off; pom ignoring d0 0.91437 / 0.91498). The
+    relief of a decimation is thin (d0 = 0.58, 0.0037 uv) and the low-poly cuts through the
+    high-poly, so parallax changes little and the curved march drops no silhouette pixel the
+    high-poly covers, but it must not lose; ignoring d0 does (with the curvature it then drops
+    silhouette pixels: 2619 of 2685 at 30 deg)."""
     scene = flat_albedo_scene(load_scene(str(teapot_decimated)))
     high = load_high(mesh_file("teapot.obj"), scene.manifest).mesh
     variants = {
@@ -402,6 +451,7 @@ def test_pom_and_cone_are_no_worse_than_normal_mapping_on_the_decimated_teapot(g
         "pom": ("pom", RenderSettings()),
         "cone": ("cone", RenderSettings()),
         "ignored": ("pom", RenderSettings(reference_depth=0.0)),
+        "pom flat": ("pom", RenderSettings(curvature=False)),
     }
     renderer = Renderer(gl_ctx, scene, high=high)
     try:
@@ -415,6 +465,7 @@ def test_pom_and_cone_are_no_worse_than_normal_mapping_on_the_decimated_teapot(g
                     scores[key].append(covered_ssim(image, reference))
             mean = {k: float(np.mean(v)) for k, v in scores.items()}
             assert mean["pom"] >= mean["normal"] - 1e-4 and mean["cone"] >= mean["normal"] - 1e-4, (angle, mean)
+            assert mean["pom"] >= mean["pom flat"] - 1e-4, (angle, mean)
             assert mean["ignored"] < mean["pom"], (angle, mean)
     finally:
         renderer.release()

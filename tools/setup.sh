@@ -2,7 +2,8 @@
 # Set up parallax on a fresh Debian/Ubuntu machine with Python 3.11:
 #   - Mesa's EGL + llvmpipe (headless OpenGL for the viewer and its tests), Chromium (headless, to test
 #     parallax batch's report.html), GL/GLU/OpenMP runtimes
-#     that the pymeshlab and OpenImageIO wheels load, Node.js (for the Khronos glTF-Validator);
+#     that the pymeshlab and OpenImageIO wheels load, Node.js (for the Khronos glTF-Validator), a C
+#     compiler and Python's headers (the install builds the bake's Cython kernels, setup.py);
 #   - a virtual environment .venv with the package (editable) and its extras: test (pytest, ruff,
 #     import-linter, hypothesis), viewer (moderngl, scikit-image, matplotlib), bench;
 #   - the Khronos glTF-Validator (npm) under tools/node, used by `parallax check`; three.js (inlined
@@ -16,6 +17,7 @@ SUDO=""
 if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
 if command -v apt-get >/dev/null 2>&1; then
   pkgs="libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libglu1-mesa libgomp1 libopengl0 python3-venv chromium"
+  pkgs="$pkgs gcc libc6-dev python3-dev"  # the compiled kernels (setup.py)
   command -v node >/dev/null 2>&1 || pkgs="$pkgs nodejs npm"
   missing=""
   for p in $pkgs; do dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"; done

@@ -120,6 +120,7 @@ class Renderer:
         self._anisotropy = None
         self._probe: tuple | None = None  # (kind, height scale, program, vbo, ibo, vao) of the probe object
         self._shadow: ShadowMap | None = None  # the reference's shadow map (viewer.shadows)
+        self._curvature: moderngl.Buffer | None = None  # in_curvature of the base mesh
 
     # --- resources --------------------------------------------------------------------------------
     @staticmethod
@@ -158,6 +159,17 @@ class Renderer:
             pixels = scene_chart_map(self.scene) if self.chart_clamp else np.zeros((1, 1), np.float32)
             self.textures["u_chart_map"] = upload_texture(self.ctx, pixels, False, "f4", mipmaps=False)
         return self.textures["u_chart_map"]
+
+    def curvature_buffer(self) -> moderngl.Buffer:
+        """Per-vertex shape operators of the scene's mesh (``in_curvature``,
+        :func:`pipeline.geometry.curvature.vertex_shape_operators`), made on first use."""
+        if self._curvature is None:
+            from pipeline.geometry.curvature import vertex_shape_operators
+
+            mesh = self.scene.mesh
+            shape = vertex_shape_operators(mesh.positions, mesh.normals, mesh.tangents, mesh.faces)
+            self._curvature = self.ctx.buffer(np.ascontiguousarray(shape, np.float32).tobytes())
+        return self._curvature
 
     def displaced_vertices(self) -> tuple[SurfaceMesh, np.ndarray, np.ndarray | None]:
         """The displaced reference's mesh and its per-vertex (depth, direction xyz), welded across
@@ -229,8 +241,11 @@ class Renderer:
                 if which == "displaced"
                 else (VERTEX_FORMAT, *VERTEX_ATTRIBUTES)
             )
+            content = [(vbo, *layout)]
+            if which == "base" and t.parallax:
+                content.append((self.curvature_buffer(), "3f", "in_curvature"))
             self._vaos[key] = self.ctx.vertex_array(
-                self.program(t, pdo), [(vbo, *layout)], index_buffer=ibo, index_element_size=4, skip_errors=True
+                self.program(t, pdo), content, index_buffer=ibo, index_element_size=4, skip_errors=True
             )
         return self._vaos[key]
 
@@ -284,11 +299,13 @@ class Renderer:
             self._shadow.release()
         for obj in (
             *(b for v, i, _ in self._buffers.values() for b in (v, i)),
+            *((self._curvature,) if self._curvature is not None else ()),
             *(self._probe[2:] if self._probe else ()),
         ):
             obj.release()
         self._vaos, self._programs, self._buffers, self.textures, self._probe = {}, {}, {}, {}, None
         self._shadow = None
+        self._curvature = None
 
     # --- drawing ----------------------------------------------------------------------------------
     def uniforms(

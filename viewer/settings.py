@@ -121,6 +121,11 @@ class RenderSettings:
     chart_clamp : bool
         Keep the parallax march inside the UV chart it starts in (atlases only; tiling texture
         sets never clamp): shaders/parallax.glsl, viewer/charts.py.
+    curvature : bool
+        March below the low-poly's curved reference surface (its per-vertex shape operator,
+        pipeline/geometry/curvature.py) instead of the flat tangent plane, and discard rays that
+        leave the relief through its top (the silhouette): steep, pom, relief, cone. No effect on a
+        plane (curvature 0).
     probe : str or None
         An object pushed into the surface to show where geometry meets it: None or 'sphere'
         (:meth:`viewer.scene.Scene.probe_mesh`).
@@ -272,6 +277,13 @@ class RenderSettings:
     )
     chart_clamp: bool = tunable(
         True, flag="--no-chart-clamp", kind="off", help="let the parallax march read across UV chart borders (assets)"
+    )
+    curvature: bool = tunable(
+        True,
+        flag="--no-curvature",
+        kind="off",
+        uniform="u_curvature",
+        help="march below the flat tangent plane, not the curved surface (no silhouettes)",
     )
     probe: str | None = tunable(
         None,

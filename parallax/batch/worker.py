@@ -34,7 +34,7 @@ if TYPE_CHECKING:
 CRASH_ENV = "PARALLAX_BATCH_TEST_CRASH"
 
 # imported on the worker's main thread before any task (see the module docstring)
-NATIVE_MODULES = ("pymeshlab",)
+NATIVE_MODULES = ("pymeshlab", "fast_simplification")
 
 
 def pipeline_api() -> tuple[Callable[..., dict[str, Any]], Callable[..., AssetReport]]:

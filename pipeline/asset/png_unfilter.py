@@ -3,8 +3,9 @@ PAETH, whose bytes depend on the reconstructed byte to their left (numba; import
 uses them, compiled once and cached next to this file, ``__pycache__``).
 """
 
-import numba
 import numpy as np
+
+from pipeline.geometry.jit import numba
 
 
 @numba.njit(cache=True, nogil=True, boundscheck=False)

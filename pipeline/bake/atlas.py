@@ -112,8 +112,8 @@ def sample_atlas(cfg: BakeConfig, low: LowPoly, cage: np.ndarray | None, rays: R
                 grid.store(t0, t1, texel, face, (h[lane], hit[lane], tn[:, lane]), ss)
 
     with stage("kernels"):
-        # numba's start-up (pipeline.bake.kernels) finishes before the tiles: three threads
-        # sharing the GIL during it trace slower than two waiting for it
+        # the ray kernel's check (pipeline.bake.kernels) finishes before the tiles, so every
+        # tile traces on the compiled path
         kernels.wait()
     progress = Progress(cfg.quiet, len(tiles), f"baking {res}x{res}" + (f" ({ss}x{ss} samples)" if ss > 1 else ""))
     try:

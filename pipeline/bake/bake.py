@@ -1,7 +1,8 @@
 """The bake: high-poly -> low-poly maps and a packed asset. Orchestrates the stages.
 
 Stages (each timed into ``stats.timings_s``): load, lowpoly, unwrap, tangents (``prepare``),
-raster, rays, shading (``atlas``, ``sampling``), padding, export (``export``). Kernels are pure
+bvh (waiting for Embree's build), probes (``distances``), kernels (waiting for the ray kernel's check),
+raster, rays, shading (``atlas``, ``sampling``), hits, padding, export (``export``). Kernels are pure
 functions in ``pipeline.geometry``; backends are ``meshio`` (own OBJ/PLY readers, trimesh),
 ``lowpoly`` (pymeshlab), ``unwrap`` (xatlas), ``rays`` (Embree).
 
@@ -53,9 +54,8 @@ def bake(cfg: BakeConfig, log: Callable[[str], None] | None = None) -> dict:
         high = load_mesh(cfg.high, role="high-poly")
     log(f"high-poly {high.path}: {len(high.positions)} vertices, {len(high.faces)} faces")
     # Embree builds the BVH on its own thread (the call releases the GIL: 0.6 s for a million
-    # faces) while the low-poly and the high-poly's normals are prepared, and numba starts up on
-    # another (pipeline/bake/kernels.py) beside them, not in the first ray stage. Both start after
-    # the mesh is read: its many short numpy steps ran slower sharing the GIL with numba's imports.
+    # faces) while the low-poly and the high-poly's normals are prepared; the ray kernel's check
+    # (pipeline/bake/kernels.py, a millisecond) runs on another beside them.
     builder = ThreadPoolExecutor(1, thread_name_prefix="parallax-bvh")
     scene_job = builder.submit(RayScene, high.positions, high.faces)
     builder.shutdown(wait=False)
@@ -65,8 +65,11 @@ def bake(cfg: BakeConfig, log: Callable[[str], None] | None = None) -> dict:
     cage = load_cage(cfg, low, stage)
     with stage("load"):
         normals = high_normals(high)
-    with stage("rays"):
+    with stage("bvh"):
+        # what is left of the build when the low-poly is ready (not tracing: Embree's ceiling in
+        # bench/bench_rays.py is measured on a built scene)
         scene = scene_job.result()
+    with stage("probes"):
         # the probes also measure the high-poly's winding, for the facing test of every hit
         measured = probe_distances(scene, high.positions, low, face_normals=high.face_cross)
         front = measured[0] if cfg.front is None else float(cfg.front)
@@ -74,7 +77,7 @@ def bake(cfg: BakeConfig, log: Callable[[str], None] | None = None) -> dict:
         orientation = measured[2] if cfg.reject_strays else 1.0
         # no facing test when asked, or when the high-poly's faces are wound both ways
         face_n = high.face_cross.astype(np.float32) if cfg.reject_strays and orientation else None
-        scene.rays_cast = 0
+        probe_rays, scene.rays_cast = scene.rays_cast, 0
     rays = Rays(scene, high.faces, normals, front, back, face_n, orientation, high.positions)
 
     grid = sample_atlas(cfg, low, cage, rays, stage)
@@ -83,6 +86,7 @@ def bake(cfg: BakeConfig, log: Callable[[str], None] | None = None) -> dict:
     stats = dict(
         baked.stats,
         rays=int(scene.rays_cast),
+        probe_rays=int(probe_rays),
         samples_per_texel=ss * ss,
         front=front,
         back=back,

@@ -112,6 +112,112 @@ class ClosestPoints:
         return closest, face, bary
 
 
+class SurfaceNear:
+    """Whether a triangle mesh passes within given distances of points: a hashed grid, no k-d tree.
+
+    Cells are cubes of side ``c`` with ``c`` at least the longest box side of the triangles, so
+    that a triangle's box meets at most 2 cells along each axis; a query (point, radius) with
+    ``2 radius <= c`` meets at most 2 as well, and measures exactly
+    (:func:`closest_on_triangles`) the triangles listed in its cells whose boxes overlap its own.
+    Queries with larger radii use a grid of twice (four times, ...) the side, built when first
+    needed. The few outsized triangles (longest side above 4 x the 99th percentile, at most
+    ``BIG``) are measured for every query instead, so that one long triangle does not coarsen the
+    grid. No SciPy: cheap to build and to ask for a few thousand points.
+
+    Parameters
+    ----------
+    positions : (n, 3) float
+        Object units.
+    faces : (m, 3) int
+    """
+
+    def __init__(self, positions: np.ndarray, faces: np.ndarray) -> None:
+        tri = np.asarray(positions, dtype=np.float64)[np.asarray(faces)]  # (m, 3, 3)
+        self.tri, self.lo, self.hi = tri, tri.min(axis=1), tri.max(axis=1)
+        extent = (self.hi - self.lo).max(axis=1)
+        order = np.argsort(-extent, kind="stable")
+        limit = 4.0 * float(np.percentile(extent, 99)) if len(extent) else 0.0
+        n_big = min(BIG, int(np.count_nonzero(extent > limit)), max(0, len(extent) - 1))
+        self.big = np.sort(order[:n_big])
+        self.small = np.sort(order[n_big:])
+        span = (self.hi.max(axis=0) - self.lo.min(axis=0)).max() if len(tri) else 1.0
+        self.origin = self.lo.min(axis=0) if len(tri) else np.zeros(3)
+        self.cell = max(float(extent[self.small].max()) if len(self.small) else 0.0, 1e-9 * span, 1e-300)
+        self.grids: dict = {}
+
+    def _grid(self, level: int) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Cell side, cells per axis, and the sorted (cell key, triangle) lists of one level."""
+        if level not in self.grids:
+            c = self.cell * 2.0**level
+            i0 = np.floor((self.lo[self.small] - self.origin) / c).astype(np.int64)
+            i1 = np.floor((self.hi[self.small] - self.origin) / c).astype(np.int64)
+            dims = np.maximum(i1.max(axis=0) + 1, 1) if len(i1) else np.ones(3, np.int64)
+            keys, tris = [], []
+            for b in np.ndindex(2, 2, 2):
+                cell = i0 + np.asarray(b)
+                ok = np.all(cell <= i1, axis=1)
+                keys.append(cell[ok, 0] + dims[0] * (cell[ok, 1] + dims[1] * cell[ok, 2]))
+                tris.append(self.small[ok])
+            keys, tris = np.concatenate(keys), np.concatenate(tris)
+            by_key = np.argsort(keys, kind="stable")
+            keys, tris = keys[by_key], tris[by_key]
+            first = np.flatnonzero(np.concatenate([[True], keys[1:] != keys[:-1]]))
+            cells, ends = keys[first], np.append(first[1:], len(keys))
+            self.grids[level] = (c, dims, cells, first, ends, tris)
+        return self.grids[level]
+
+    def within(self, points: np.ndarray, radius: np.ndarray) -> np.ndarray:
+        """Whether some triangle lies nearer than ``radius`` to each point.
+
+        Parameters
+        ----------
+        points : (q, 3) float
+            Object units.
+        radius : (q,) float
+            Object units, >= 0.
+
+        Returns
+        -------
+        (q,) bool
+            The distance to the mesh is below the radius.
+        """
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), (len(points),))
+        near = np.zeros(len(points), dtype=bool)
+        if len(points) == 0 or len(self.tri) == 0:
+            return near
+        level = np.ceil(np.log2(np.maximum(2.0 * radius / self.cell, 1.0))).astype(np.int64)
+        for lv in np.unique(level):
+            group = np.flatnonzero(level == lv)
+            qi, ti = [], []
+            if len(self.small):
+                c, dims, cells, first, ends, tris = self._grid(int(lv))
+                j0 = np.floor((points[group] - radius[group, None] - self.origin) / c).astype(np.int64)
+                j1 = np.floor((points[group] + radius[group, None] - self.origin) / c).astype(np.int64)
+                for b in np.ndindex(2, 2, 2):
+                    cell = j0 + np.asarray(b)
+                    ok = np.all((cell <= j1) & (cell >= 0) & (cell < dims), axis=1)
+                    key = cell[ok, 0] + dims[0] * (cell[ok, 1] + dims[1] * cell[ok, 2])
+                    at = np.minimum(np.searchsorted(cells, key), len(cells) - 1)
+                    found = cells[at] == key
+                    q_ok, at = group[ok][found], at[found]
+                    n = ends[at] - first[at]
+                    qi.append(np.repeat(q_ok, n))
+                    ti.append(tris[np.repeat(first[at] - np.cumsum(n) + n, n) + np.arange(int(n.sum()))])
+            if len(self.big):
+                qi.append(np.repeat(group, len(self.big)))
+                ti.append(np.tile(self.big, len(group)))
+            qi, ti = np.concatenate(qi), np.concatenate(ti)
+            for s in range(0, len(qi), QUERY_BATCH):
+                qb, tb = qi[s : s + QUERY_BATCH], ti[s : s + QUERY_BATCH]
+                p, r = points[qb], radius[qb]
+                boxed = np.all((self.lo[tb] < p + r[:, None]) & (self.hi[tb] > p - r[:, None]), axis=1)
+                qb, tb, p, r = qb[boxed], tb[boxed], p[boxed], r[boxed]
+                c_pt, _ = closest_on_triangles(p, self.tri[tb])
+                near[qb[np.einsum("kj,kj->k", c_pt - p, c_pt - p) < r * r]] = True
+        return near
+
+
 def closest_on_triangles(p: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Closest point on each triangle to each point (Ericson's Voronoi-region test).
 
@@ -173,6 +279,39 @@ def closest_on_triangles(p: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np
     return closest, np.stack([u, v, w], axis=-1)
 
 
+def texel_barycentrics(
+    low: LowPoly, face: np.ndarray, rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]
+) -> np.ndarray:
+    """Barycentric coordinates of texel centres in the low-poly face under each (by its UVs).
+
+    Parameters
+    ----------
+    low : pipeline.bake.prepare.LowPoly
+    face : (k,) int
+        The low-poly face under each texel.
+    rows, cols : (k,) int
+        Texel indices (row 0 = top, v = 1).
+    shape : (H, W)
+
+    Returns
+    -------
+    bary : (k, 3) float64
+        Weights of the face's corners (sum 1; outside [0, 1] for a texel whose centre another face
+        covers: the plane of ``face`` extended).
+    """
+    H, W = shape
+    u = (cols + 0.5) / W
+    v = 1.0 - (rows + 0.5) / H
+    tri = low.uvs[low.faces[face]]  # (k, 3, 2)
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    d = np.stack([u, v], axis=1) - tri[:, 0]
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    det = np.where(np.abs(det) > 1e-30, det, 1e-30)
+    b1 = (d[:, 0] * e2[:, 1] - d[:, 1] * e2[:, 0]) / det
+    b2 = (e1[:, 0] * d[:, 1] - e1[:, 1] * d[:, 0]) / det
+    return np.stack([1.0 - b1 - b2, b1, b2], axis=1)
+
+
 def texel_surface(
     low: LowPoly, face: np.ndarray, rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -191,22 +330,11 @@ def texel_surface(
     -------
     p, n, t : (k, 3) float64
         Position (object units), normal (unit), tangent (MikkTSpace xyz) at the texel centre,
-        interpolated with the centre's barycentrics in ``face`` (outside it for a texel whose
-        centre another face covers: the plane of ``face`` extended).
+        interpolated with the centre's barycentrics in ``face`` (:func:`texel_barycentrics`).
     w : (k,) float32
         Tangent sign of ``face``.
     """
-    H, W = shape
-    u = (cols + 0.5) / W
-    v = 1.0 - (rows + 0.5) / H
-    tri = low.uvs[low.faces[face]]  # (k, 3, 2)
-    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-    d = np.stack([u, v], axis=1) - tri[:, 0]
-    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    det = np.where(np.abs(det) > 1e-30, det, 1e-30)
-    b1 = (d[:, 0] * e2[:, 1] - d[:, 1] * e2[:, 0]) / det
-    b2 = (e1[:, 0] * d[:, 1] - e1[:, 1] * d[:, 0]) / det
-    bary = np.stack([1.0 - b1 - b2, b1, b2], axis=1)
+    bary = texel_barycentrics(low, face, rows, cols, shape)
 
     def at(values):
         return np.einsum("kc,kcj->kj", bary, np.asarray(values, np.float64)[low.faces[face]])
@@ -223,6 +351,7 @@ def closest_fallback(
     high_faces: np.ndarray,
     high_normals: np.ndarray,
     max_distance: float,
+    on_surface: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Height and world normal of the closest high-poly point, for texels whose rays missed.
 
@@ -236,6 +365,9 @@ def closest_fallback(
         Unit vertex normals of the high-poly.
     max_distance : float
         Object units: a closest point further away is no answer (the texel stays a miss).
+    on_surface : float
+        Object units: a closest point this near is the answer whatever its direction (the point
+        lies on the high-poly, up to rounding: the normal line meets it there).
 
     Returns
     -------
@@ -244,7 +376,8 @@ def closest_fallback(
     normal : (k, 3) float64
         Unit high-poly normal interpolated at the closest point.
     ok : (k,) bool
-        Closest point within ``max_distance`` and within ``MAX_ANGLE`` of the normal line.
+        Closest point within ``max_distance`` and within ``MAX_ANGLE`` of the normal line, or
+        within ``on_surface``.
     """
     finder = ClosestPoints(high_positions, high_faces)
     q, f, b = finder.query(points)
@@ -254,6 +387,7 @@ def closest_fallback(
     # within reach, and within MAX_ANGLE of the normal line: a closest point off to the side
     # means the texel lies beyond the high-poly's edge, where there is nothing to bake
     ok = (dist2 <= max_distance * max_distance) & (height * height >= np.cos(np.radians(MAX_ANGLE)) ** 2 * dist2)
+    ok |= dist2 <= on_surface * on_surface
     hn = np.einsum("kc,kcj->kj", b, np.asarray(high_normals, np.float64)[np.asarray(high_faces)[f]])
     hn /= np.maximum(np.linalg.norm(hn, axis=1, keepdims=True), 1e-20)
     return height, hn, ok

@@ -25,9 +25,11 @@ class BakeConfig:
         Low-poly mesh path; None = decimate ``high`` to ``target_faces``.
     target_faces : int
         Face count for decimation when ``low`` is None.
-    decimator : {'pymeshlab', 'fast'}
+    decimator : {'auto', 'hybrid', 'pymeshlab', 'fast'}
         Decimation backend when ``low`` is None (pipeline.bake.lowpoly): pymeshlab's quadric edge
-        collapse, or fast-simplification's (much faster on million-face scans).
+        collapse, fast-simplification's (much faster on million-face scans), or 'hybrid' (the
+        second to an intermediate count, the first from there); 'auto' = 'hybrid' above 100k
+        faces, else 'pymeshlab'. The manifest's ``inputs.low`` records what it resolved to.
     resolution : int
         Map width = height, texels (16 .. 16384).
     padding : int or None
@@ -45,7 +47,7 @@ class BakeConfig:
         xatlas ChartOptions.max_chart_area as a fraction of the mesh's surface area (0 = uncapped);
         None = chosen by face count (pipeline.bake.unwrap.default_chart_cap).
     uv_quality : {'fast', 'best'}
-        xatlas packing: one packing, or several candidates with the most covered texels kept.
+        xatlas: 3 chartings packed 8 times each, or 6 ('best'); the packing covering most texels kept.
     miss_fallback : {'closest', 'none'}
         A texel whose rays miss the high-poly takes the closest high-poly point ('closest'), or
         stays a miss, filled from its neighbours ('none').
@@ -78,7 +80,7 @@ class BakeConfig:
     out: str
     low: Optional[str] = None
     target_faces: int = 2000
-    decimator: str = "pymeshlab"
+    decimator: str = "auto"
     resolution: int = 1024
     padding: Optional[int] = None
     front: Optional[float] = None
@@ -131,8 +133,8 @@ class BakeConfig:
             raise UserError(f"miss_fallback must be closest or none, not {self.miss_fallback!r}")
         if not (1000 <= self.reference_faces <= 5_000_000):
             raise UserError(f"reference_faces {self.reference_faces} is out of range: use 1000 .. 5000000")
-        if self.decimator not in ("pymeshlab", "fast"):
-            raise UserError(f"decimator must be pymeshlab or fast, not {self.decimator!r}")
+        if self.decimator not in ("auto", "hybrid", "pymeshlab", "fast"):
+            raise UserError(f"decimator must be auto, hybrid, pymeshlab or fast, not {self.decimator!r}")
         if self.target_faces < 4:
             raise UserError(f"target_faces {self.target_faces} is too small: use at least 4")
         if not (1 <= self.supersample <= 8):

@@ -1,45 +1,99 @@
-"""Low-poly generation backends: quadric edge-collapse decimation by pymeshlab (the default) or by
-fast-simplification (Fast-Quadric-Mesh-Simplification: 1.9 s instead of 25 s for 1.3M faces to
-3000; its mean Hausdorff distance to the high-poly as small as pymeshlab's or smaller, its largest
-up to 1.6x larger on sharp bumps: bench/bench_decimate.py, docs/PERFORMANCE.md).
+"""Low-poly generation backends: quadric edge-collapse decimation by pymeshlab, by
+fast-simplification (Fast-Quadric-Mesh-Simplification), or by both in turn (``hybrid``).
+
+``hybrid`` runs fast-simplification down to an intermediate count (``INTERMEDIATE_RATIO`` times the
+target) and pymeshlab's collapse, with its boundary, normal and topology preservation, from there to
+the target: 1.3M faces to 3000 in about 2 s instead of 25 s, with Hausdorff distances to the
+high-poly as small as pymeshlab's alone or smaller on every benchmark case. ``auto`` (the bake's
+default) picks ``hybrid`` above ``HYBRID_MIN_FACES`` input faces and pymeshlab below, where it is
+fast already. Measurements: bench/bench_decimate.py, docs/PERFORMANCE.md (section Decimation).
 """
+
+from typing import Optional
 
 import numpy as np
 
 from pipeline.errors import UserError
 
-DECIMATORS = ("pymeshlab", "fast")
+DECIMATORS = ("auto", "hybrid", "pymeshlab", "fast")
+# pymeshlab costs about 18 us per input face: 1.8 s here; above it the hybrid pays.
+HYBRID_MIN_FACES = 100_000
+# The hybrid's intermediate face count per target face. Hausdorff distances match or beat
+# pymeshlab's from 3 up on the million-face sphere and igea (2 lets fast-simplification's error
+# show); the slivers fast-simplification leaves fall with it (1.8 % of the faces at 2, 0.03 % at 8
+# on the sphere), and pymeshlab's time grows with it (about 10 us per intermediate face).
+INTERMEDIATE_RATIO = 8
+
+
+def resolve_decimator(decimator: str, n_faces: int, target_faces: int) -> tuple[str, Optional[int]]:
+    """The backend a decimator name stands for on a mesh, and the hybrid's intermediate face count.
+
+    Parameters
+    ----------
+    decimator : {'auto', 'hybrid', 'pymeshlab', 'fast'}
+        'auto' resolves to 'hybrid' when ``n_faces`` exceeds both ``HYBRID_MIN_FACES`` and the
+        intermediate count, else to 'pymeshlab'; the others resolve to themselves.
+    n_faces : int
+        Input face count.
+    target_faces : int
+
+    Returns
+    -------
+    decimator : {'hybrid', 'pymeshlab', 'fast'}
+    intermediate_faces : int or None
+        ``INTERMEDIATE_RATIO * target_faces`` for 'hybrid', else None.
+    """
+    if decimator not in DECIMATORS:
+        raise UserError(f"decimator must be one of {', '.join(DECIMATORS)}, not {decimator!r}")
+    intermediate = INTERMEDIATE_RATIO * int(target_faces)
+    if decimator == "auto":
+        decimator = "hybrid" if n_faces > max(HYBRID_MIN_FACES, intermediate) else "pymeshlab"
+    return decimator, (intermediate if decimator == "hybrid" else None)
 
 
 def decimate(
-    positions: np.ndarray, faces: np.ndarray, target_faces: int, decimator: str = "pymeshlab"
+    positions: np.ndarray,
+    faces: np.ndarray,
+    target_faces: int,
+    decimator: str = "pymeshlab",
+    intermediate_faces: Optional[int] = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Decimate a triangle mesh to about ``target_faces`` faces.
 
-    Both backends weld exactly coincident vertices first (so seams of split vertices are not
-    kept as borders), keep open borders, and drop vertices no face uses.
+    Every backend welds exactly coincident vertices first (so seams of split vertices are not
+    kept as borders), keeps open borders, and drops vertices no face uses.
 
     Parameters
     ----------
     positions : (n, 3) float
     faces : (m, 3) int
     target_faces : int
-    decimator : {'pymeshlab', 'fast'}
-        'pymeshlab': quadric edge collapse with boundary and normal preservation (no face flips)
-        and optimal vertex placement (about 20 us per input face). 'fast':
-        ``fast_simplification.simplify`` with the border preserved (about 1.5 us per input face).
+    decimator : {'auto', 'hybrid', 'pymeshlab', 'fast'}
+        'pymeshlab': quadric edge collapse with boundary and normal preservation (no face flips),
+        topology kept, and optimal vertex placement (about 18 us per input face). 'fast':
+        ``fast_simplification.simplify`` with the border preserved (about 1.5 us per input face),
+        faces it folds onto each other removed. 'hybrid': 'fast' to ``intermediate_faces``, then
+        'pymeshlab' to the target. 'auto': see ``resolve_decimator``.
+    intermediate_faces : int or None
+        The hybrid's intermediate count; None = ``INTERMEDIATE_RATIO * target_faces``. At or above
+        the welded input's count the hybrid is pymeshlab alone.
 
     Returns
     -------
     positions : (n', 3) float64
     faces : (m', 3) int64
     """
+    decimator, default_intermediate = resolve_decimator(decimator, len(faces), target_faces)
     if decimator == "fast":
         out_p, out_f = _fast(positions, faces, target_faces)
     elif decimator == "pymeshlab":
         out_p, out_f = _pymeshlab(positions, faces, target_faces)
     else:
-        raise UserError(f"decimator must be one of {', '.join(DECIMATORS)}, not {decimator!r}")
+        intermediate = default_intermediate if intermediate_faces is None else int(intermediate_faces)
+        if intermediate < target_faces:
+            raise UserError(f"intermediate face count {intermediate} is below the target {target_faces}")
+        mid_p, mid_f = _fast(positions, faces, intermediate)
+        out_p, out_f = _pymeshlab(mid_p, mid_f, target_faces)
     if len(out_f) == 0:
         raise UserError(f"decimation to {target_faces} faces left an empty mesh")
     return out_p, out_f
@@ -77,8 +131,8 @@ def _pymeshlab(positions, faces, target_faces):
 def _fast(positions, faces, target_faces):
     try:
         import fast_simplification
-    except ImportError as exc:
-        raise UserError("--decimator fast needs fast-simplification: pip install fast-simplification") from exc
+    except ImportError as exc:  # pragma: no cover - required dependency
+        raise UserError("fast-simplification is not installed: pip install fast-simplification") from exc
     positions = np.asarray(positions, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     positions, faces = _weld_exact(positions, faces)
@@ -86,12 +140,34 @@ def _fast(positions, faces, target_faces):
         positions, faces = fast_simplification.simplify(
             positions, faces.astype(np.int32), target_count=int(target_faces), preserve_border=True
         )
+        faces = _drop_fins(np.asarray(faces, dtype=np.int64))
     faces = np.asarray(faces, dtype=np.int64)
     faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 2] != faces[:, 0])]
     used = np.zeros(len(positions), dtype=bool)
     used[faces] = True
     renumber = np.cumsum(used) - 1
     return np.asarray(positions, dtype=np.float64)[used], renumber[faces]
+
+
+def _drop_fins(faces):
+    """Faces on the same three vertices reduced to their net winding: one face or none.
+
+    fast-simplification now and then collapses a pocket into two faces on one vertex triple wound
+    opposite ways (a fin: its edges then have three or four faces, a non-manifold mesh); both go,
+    which leaves the surface around them closed. Exact repeats keep one copy.
+    """
+    key = np.sort(faces, axis=1)
+    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    if (counts == 1).all():
+        return faces
+    # +1 for a cyclic rotation of the ascending triple (one winding), -1 for the other.
+    a, b, c = faces.T
+    parity = -np.sign(b - a) * np.sign(c - b) * np.sign(a - c)
+    net = np.bincount(inverse, weights=parity)
+    kept = np.flatnonzero(parity == np.sign(net[inverse]))
+    _, first = np.unique(inverse[kept], return_index=True)
+    return faces[np.sort(kept[first])]
 
 
 def _weld_exact(positions, faces):

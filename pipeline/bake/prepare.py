@@ -73,14 +73,21 @@ def prepare_low(cfg: BakeConfig, high: Mesh, stage: Stages, log: Callable[[str],
             log(f"low-poly  {low.path}: {len(positions)} vertices, {len(faces)} faces")
     if not cfg.low:
         with stage("lowpoly"):
-            from pipeline.bake.lowpoly import decimate
+            from pipeline.bake.lowpoly import decimate, resolve_decimator
 
-            positions, faces = decimate(high.positions, high.faces, cfg.target_faces, cfg.decimator)
+            decimator, intermediate = resolve_decimator(cfg.decimator, len(high.faces), cfg.target_faces)
+            positions, faces = decimate(high.positions, high.faces, cfg.target_faces, decimator, intermediate)
             normals = uvs = None
             info.update(
-                path=None, sha256=None, source="decimated", target_faces=cfg.target_faces, decimator=cfg.decimator
+                path=None,
+                sha256=None,
+                source="decimated",
+                target_faces=cfg.target_faces,
+                decimator=decimator,
+                intermediate_faces=intermediate,
             )
-            log(f"low-poly  decimated to {len(faces)} faces")
+            via = f" via {intermediate}" if intermediate else ""
+            log(f"low-poly  decimated to {len(faces)} faces ({decimator}{via})")
 
     if cfg.low_normals == "file" and normals is None:
         raise UserError("--low-normals file: the low-poly file has no vertex normals", cfg.low)

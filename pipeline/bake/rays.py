@@ -5,10 +5,10 @@ Two ways in, same answers:
 * **direct** (default): Embree's C API through ``ctypes``, using the ``libembree4`` that the
   ``embreex`` wheel ships. The high-poly's arrays are shared with Embree (no copy), the BVH is
   built by Embree's own threads, and rays go in coherent 16-ray packets (``rtcIntersect16``).
-  A compiled loop (:mod:`pipeline.bake.rays_kernel`, numba) calls Embree on every packet of a
-  batch without the GIL, so one Python thread per core traces at Embree's own rate (the
+  A compiled loop (``trace_slots`` of :mod:`pipeline.bake._kernels`, Cython) calls Embree on every
+  packet of a batch without the GIL, so one Python thread per core traces at Embree's own rate (the
   interpreter, calling packet by packet through ``ctypes``, halved it and held the GIL between
-  calls: ``PARALLAX_RAYS=ctypes`` still does that, and does where numba is missing). The
+  calls: ``PARALLAX_RAYS=ctypes`` still does that, and does where the extension was not built). The
   library's major version and the packet layout are checked once per process on a one-triangle
   scene before the backend is used.
 * **embreex**: the ``embreex`` extension's ``EmbreeScene.run`` (one ray at a time), used when
@@ -54,7 +54,7 @@ _RTC_DEVICE_PROPERTY_VERSION_MAJOR = 1
 _library = None  # the checked ctypes library, False once it failed
 _INIT_LOCK = threading.RLock()
 _KERNEL_LOCK = threading.Lock()
-_kernel = None  # the compiled packet kernels (pipeline.bake.rays_kernel), False where numba is missing
+_kernel = None  # the compiled packet kernels (pipeline.bake._kernels), False where not built
 
 
 THREADS_ENV = "PARALLAX_THREADS"
@@ -159,7 +159,7 @@ class RayScene:
         return t, prim, uv.T
 
     def _intersect_compiled(self, kernel, o, d, tf, groups, threads):
-        """Packing, tracing and unpacking in compiled code (pipeline.bake.rays_kernel), no GIL."""
+        """Packing, tracing and unpacking in compiled code (pipeline.bake._kernels), no GIL."""
         k = len(tf)
         if groups is None:  # rays in order, 16 a packet
             n = (k + 15) // 16 * 16
@@ -465,8 +465,8 @@ def _self_test_kernel(lib, kernel):
 
 
 def load_kernel() -> ModuleType | None:
-    """Import and check the compiled packet kernel (waits for it); the module, or None where numba
-    is missing, the check fails or ``PARALLAX_RAYS=ctypes``."""
+    """Import and check the compiled packet kernel (waits for it); the module, or None where the
+    extension was not built, the check fails or ``PARALLAX_RAYS=ctypes``."""
     global _kernel
     with _KERNEL_LOCK:
         if _kernel is None:
@@ -474,11 +474,11 @@ def load_kernel() -> ModuleType | None:
             lib = _direct_library()
             if lib is not None and os.environ.get("PARALLAX_RAYS", "") != "ctypes":
                 try:
-                    from pipeline.bake import rays_kernel
+                    from pipeline.bake import _kernels
                 except ImportError:
                     pass
                 else:
-                    found = rays_kernel if _self_test_kernel(lib, rays_kernel) else False
+                    found = _kernels if _self_test_kernel(lib, _kernels) else False
             _kernel = found
     return _kernel or None
 

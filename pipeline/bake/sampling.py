@@ -86,7 +86,7 @@ class SampleShader:
         return self._shade_numpy(face, bary, valid, stage)
 
     def _shade_compiled(self, kernel, face, bary, valid, stage):
-        """:meth:`__call__` by :mod:`pipeline.bake.shading_kernel`."""
+        """:meth:`__call__` by the compiled kernels (:mod:`pipeline.bake._kernels`)."""
         s = len(face)
         with stage("shading"):
             b1, b2 = np.ascontiguousarray(bary[:, 1]), np.ascontiguousarray(bary[:, 2])

@@ -1,52 +1,115 @@
 """UV unwrapping backend (xatlas) and UV validation.
 
-The atlas options are chosen for the map's resolution (measurements in docs/BAKING.md):
+How the atlas is made (the measurements are in docs/BAKING.md, section 2):
 
-* xatlas chooses the scale itself (``texels_per_unit = 0`` with ``resolution`` set): a fixed
-  scale that fills half the atlas left two thirds of the texture empty.
-* Charts are packed on an atlas of at most ``PACK_RESOLUTION`` texels a side, the gap between
-  charts scaled to it, and the UVs normalised to [0, 1]: packing time grows with the atlas area
-  (1.3 s at 2048 vs 0.3 s at 1024 for 2000 faces) and the coverage is the same or better.
+* The mesh is scaled to ``NORMAL_AREA`` units² of surface before xatlas sees it, so its charts and
+  their packing do not depend on the mesh's units (xatlas' own scale estimate saturated on the scans
+  in metres: the bunny packed into 354² of 1024², spot at 1/100 scale covered 0.10).
+* xatlas places each chart at the best of 4096 random positions, so one packing's covered fraction
+  is a lottery: packings of the same charts at scales 2-3 % apart differ by up to 0.05, and which
+  chart options win changes from mesh to mesh. Each *charting* (:class:`Charting`) is computed
+  once, by its first packing, and its charts are packed again as a UV mesh (``Atlas.add_uv_mesh``:
+  no chart computation, 0.03-0.1 s a packing against 0.05-0.25 s for the charts) at the ``FILLS``;
+  the packing with the largest UV area is kept. 'fast' (the default) packs the
+  ``FAST_CHARTINGS`` 8 times each, 'best' all ``CHARTINGS``.
+* The gap between charts is what the map needs, no more: xatlas dilates each chart's conservative
+  raster by its ``padding`` and places charts where their dilated rasters do not overlap, so two
+  charts stay at least ``2 padding`` packing texels apart (xatlas' ``bilinear`` margin, another
+  texel around each chart, is off: the bake's edge padding fills the gap). A packing whose side
+  would bring that below ``pack_padding`` texels of the map is discarded. The default
+  ``max(2, resolution // 512)`` keeps bilinear reads clean at mip 0 (2 texels: every texel within
+  one texel of a chart is nearer to it than to any other, so the bake's padding filled it from
+  that chart) and at 2048² also at mip 1 (4). Measured before: 11-14 texels at 2048², now 6-8.
 * Charts are uncapped on meshes of up to ``UNCAPPED_FACES`` faces (fewer, larger charts: covered
-  texels 0.60 instead of 0.46 on the teapot) and capped at 2 % of the surface above (xatlas
-  takes 97 s uncapped on 100k faces).
-* xatlas' own scale estimate saturates on small meshes (it packed the bunny, 0.06 m² in metres,
-  into 354² of 1024²; spot scaled by 0.01 into a tenth): a mesh under ``SMALL_AREA`` is also
-  unwrapped scaled up to ``NORMAL_AREA`` (a second candidate: xatlas' charts depend on the scale),
-  and a packing whose atlas stays below ``UNDERFILLED`` x the packing resolution is *filled*: its
-  scale raised by bisection (``FILL_STEPS`` packings) up to the last that fits one atlas. Covered
-  texels at 2048², fast: 0.50 -> 0.54 (bunny), 0.45 -> 0.59 (igea); spot at 1/100 scale 0.10 -> 0.63.
-* ``quality='best'`` packs more candidates (chart options that grow or shrink charts, block-aligned
-  placement, brute-force placement where it is affordable), fills the ``FILL_CANDIDATES`` that
-  promise most, and keeps the one whose UVs cover most of the square (bunny 0.63, igea 0.62).
+  texels 0.60 instead of 0.46 on the teapot) and capped at ``AUTO_CHART_CAP`` of the surface above
+  (xatlas takes 97 s uncapped on 100k faces), where one charting is packed twice.
+
+Covered texels at 2048², default options, meshes decimated to 2000 and 3000 faces: the scans
+(bunny, Stanford bunny, igea) 0.618-0.638 (0.537-0.608 before), teapot, spot, fandisk and the bumpy
+cube 0.624-0.684, suzanne 0.658, spot's cage 0.662; 0.8-1.9 s of CPU (0.1-1.4 s before).
 """
 
 import time
+from dataclasses import asdict, dataclass, fields, replace
+from typing import NamedTuple
 
 import numpy as np
 
 from pipeline.errors import UserError
 
-PACK_RESOLUTION = 1024  # largest atlas xatlas packs on; its UVs are normalised to any map size
+PACK_RESOLUTION = 1024  # largest side xatlas packs on; its UVs are normalised to any map size
 UNCAPPED_FACES = 20000  # above this face count charts are capped (auto cap) to keep xatlas fast
 AUTO_CHART_CAP = 0.02  # the cap then, a fraction of the surface area
-BRUTE_FORCE_FACES = 5000  # 'best' tries brute-force packing (every position) up to this face count
-# 'best' also tries these (chart options, pack options); which one wins depends on the mesh
-BEST_OPTIONS = (
-    ({"max_cost": 4.0}, {}),
-    ({"max_cost": 1.0}, {}),
-    ({"max_cost": 1.0}, {"blockAlign": True}),
-    ({"max_cost": 4.0, "max_iterations": 2}, {}),
-)
-SCALED_OPTIONS = (({}, {}), ({"max_cost": 4.0, "max_iterations": 2}, {}))
-SMALL_AREA = 1.0  # meshes of a smaller surface area (object units²) are scaled up to
-NORMAL_AREA = 16.0  # this one before unwrapping
-UNDERFILLED = 0.9  # an atlas side below this fraction of the packing resolution is filled
-FILL_MAX_SCALE = 1.3  # the fill's bisection bracket: 1 .. this times the scale that spans the atlas
-FILL_STEPS = 4  # bisection steps (packings) of the fill
-FILL_CANDIDATES = 2  # 'best' fills only this many candidates (ranked by their area scaled to span)
+NORMAL_AREA = 16.0  # surface area (units²) the mesh is scaled to before unwrapping
+FIRST_FILL = 0.72  # the charting's own packing: texels_per_unit = this * max_side / sqrt(NORMAL_AREA)
+# the further packings of each charting, (fill, rotate_to_axis): the side they aim at over
+# max_side (the scale comes from the last packing's side), the charts rotated to their hull's
+# axis or kept as the last packing placed them
+FILLS = tuple((fill, rotate) for rotate in (True, False) for fill in (0.99, 0.97, 0.95, 0.93))[:-1]
+LARGE_FILLS = FILLS[:1]  # above UNCAPPED_FACES: one charting, packed twice
+FILL_RETRIES = 4  # while none of a charting's packings kept the gap, this many more, each smaller
+FILL_SHRINK = 0.93
 SCORE_RESOLUTION = 1024  # covered texels are counted on a map of at most this size (the bake
 # counts them again at its own resolution: stats.coverage)
+
+
+@dataclass(frozen=True)
+class Charting:
+    """The chart options of one xatlas candidate (``xatlas.ChartOptions`` fields; defaults are xatlas').
+
+    Larger ``max_cost`` grows charts further; ``normal_deviation_weight`` penalises curvature
+    inside a chart; ``max_iterations`` relaxes the chart borders longer.
+    """
+
+    max_cost: float = 2.0
+    normal_deviation_weight: float = 2.0
+    roundness_weight: float = 0.01
+    straightness_weight: float = 6.0
+    max_iterations: int = 1
+
+    def changes(self) -> dict:
+        """The options that differ from xatlas' defaults (what the manifest records)."""
+        default = Charting()
+        return {
+            f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) != getattr(default, f.name)
+        }
+
+
+# chartings packed by 'fast' and by 'best': the three with the best least and mean coverage
+# over 16 meshes, of 13 measured (docs/BAKING.md), then three more
+FAST_CHARTINGS = (
+    Charting(max_cost=1.0, normal_deviation_weight=8.0),
+    Charting(max_cost=4.0),
+    Charting(roundness_weight=0.1),
+)
+CHARTINGS = FAST_CHARTINGS + (
+    Charting(normal_deviation_weight=0.5),
+    Charting(max_cost=1.0),
+    Charting(),
+)
+
+
+class _Charts(NamedTuple):
+    """One charting's charts as xatlas parametrised them: what a packing packs again."""
+
+    vmap: np.ndarray  # (n',) int64: the input vertex of each chart vertex
+    faces: np.ndarray  # (m, 3) uint32, the input's face order
+    uvs: np.ndarray  # (n', 2) float32, normalised units of the mesh (charts placed apart)
+    area: float  # their total UV area, normalised units²
+
+
+@dataclass(frozen=True)
+class _Packed:
+    """One packing on one atlas: UVs in our convention and what it measured."""
+
+    vmap: np.ndarray  # (n'',) int64: the chart vertex of each vertex
+    faces: np.ndarray  # (m, 3) int64
+    uvs: np.ndarray  # (n', 2) float64, [0, 1], v up, one scale for u and v
+    side: int  # texels of the packing's longer side (the UVs' unit)
+    size: tuple  # (width, height) texels
+    utilization: float  # xatlas' own, on its atlas
+    charts: int
+    texels_per_unit: float  # on the packing, of the normalised mesh
 
 
 def uv_valid(uvs: np.ndarray | None, faces: np.ndarray, tol: float = 1e-4) -> tuple[bool, str]:
@@ -70,10 +133,7 @@ def uv_valid(uvs: np.ndarray | None, faces: np.ndarray, tol: float = 1e-4) -> tu
         return False, "UVs contain NaN or Inf"
     if uvs.min() < -tol or uvs.max() > 1 + tol:
         return False, f"UVs leave [0, 1] (range {uvs.min():.3g} .. {uvs.max():.3g}): tiled/UDIM UVs are not supported"
-    t = uvs[faces]
-    area = 0.5 * np.abs(
-        (t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1]) - (t[:, 1, 1] - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0])
-    )
+    area = 0.5 * np.abs(_signed_areas(uvs, faces))
     degenerate = float((area < 1e-12).mean())
     if degenerate > 0.05:
         return False, f"{degenerate:.0%} of the faces have zero UV area"
@@ -114,14 +174,7 @@ def uv_area(uvs: np.ndarray, faces: np.ndarray) -> float:
     uvs : (n, 2) float
     faces : (m, 3) int
     """
-    t = np.asarray(uvs, np.float64)[faces]
-    return float(
-        0.5
-        * np.abs(
-            (t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1])
-            - (t[:, 1, 1] - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0])
-        ).sum()
-    )
+    return float(0.5 * np.abs(_signed_areas(uvs, faces)).sum())
 
 
 def unwrap(
@@ -146,27 +199,31 @@ def unwrap(
         Cap on a chart's surface area as a fraction of the mesh's total (0 = uncapped); default
         :func:`default_chart_cap` of the face count.
     pack_padding : int, optional
-        Texels of the ``resolution``² map between charts; default ``max(2, resolution // 512)``.
+        Least texels of the ``resolution``² map between two charts; default
+        ``max(2, resolution // 512)``.
     quality : {'fast', 'best'}
-        'fast': one packing. 'best': several packings, the one covering most texels kept.
+        'fast': the ``FAST_CHARTINGS``, 'best': all ``CHARTINGS``, each packed at the ``FILLS``;
+        the packing covering most texels is kept.
 
     Returns
     -------
     vmap : (n',) int64
         For each new vertex, the input vertex it was split from.
     faces : (m, 3) int64
-        Same face order as the input.
+        Same face order and corners as the input.
     uvs : (n', 2) float64
-        OpenGL origin (v up) in [0, 1], one scale for u and v (square texels); charts oriented
-        so that faces keep w = +1.
+        OpenGL origin (v up) in [0, 1], one scale for u and v (square texels). xatlas may transpose
+        a chart to place it, which mirrors it: those faces get tangent w = -1.
     stats : dict
         ``charts``, ``atlas_utilization`` (xatlas' own, on its atlas), ``covered_fraction`` (texel
         centres covered on a map of ``min(resolution, SCORE_RESOLUTION)``), ``atlas_size``,
-        ``pack_padding`` (texels of the map), ``pack_resolution``, ``max_chart_area``, ``uv_quality``,
-        ``brute_force``, ``chart_options`` and ``pack_options`` (the winner's), ``fill_scale`` (its
-        scale over xatlas' estimate, 1 = not filled), ``position_scale`` (the winner's mesh was
-        unwrapped scaled by this), ``candidates``, ``unwrap_s``,
-        ``texels_per_unit`` (of the map).
+        ``pack_resolution`` (the longest side packed on), ``pack_padding`` (least texels of the map
+        between two charts), ``max_chart_area``, ``uv_quality``, ``charting`` (the winner's chart
+        options that differ from xatlas' defaults), ``fill`` (its side over the largest that keeps
+        the gap) and ``rotate_to_axis`` (of its packing),
+        ``position_scale`` (the mesh was unwrapped scaled by this), ``candidates`` (packings tried),
+        ``discarded`` (packings whose gap came out too small), ``unwrap_s``, ``texels_per_unit``
+        (of the map, in the mesh's units).
     """
     try:
         import xatlas
@@ -175,212 +232,149 @@ def unwrap(
     if quality not in ("fast", "best"):
         raise ValueError(f"quality must be 'fast' or 'best', not {quality!r}")
     t0 = time.perf_counter()
-    positions = np.ascontiguousarray(positions, dtype=np.float32)
     faces_u = np.ascontiguousarray(faces, dtype=np.uint32)
-    normals = np.ascontiguousarray(normals, dtype=np.float32)
-    tri = positions[faces_u].astype(np.float64)
+    tri = np.asarray(positions, np.float64)[faces_u]
     total = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+    scale = float(np.sqrt(NORMAL_AREA / total)) if np.isfinite(total) and total > 0 else 1.0
+    positions = np.ascontiguousarray(np.asarray(positions, np.float64) * scale, dtype=np.float32)
+    normals = np.ascontiguousarray(normals, dtype=np.float32)
     cap = default_chart_cap(len(faces_u)) if max_chart_area is None else float(max_chart_area)
     gap = int(pack_padding if pack_padding is not None else max(2, resolution // 512))
-
+    # xatlas keeps two charts 2 * padding packing texels apart; normalised by a side of up to
+    # max_side that is >= gap texels of the map
     pack_res = min(int(resolution), PACK_RESOLUTION)
-    options = [(pack_res, False, {}, {})]
-    if quality == "best":
-        # charts grown further or less (max_cost), relaxed longer (max_iterations) or placed on blocks
-        # pack tighter on some meshes (teapot 0.63 -> 0.68, igea 0.59 -> 0.62 covered at 2048²),
-        # worse on others
-        options += [(pack_res, False, chart, pack) for chart, pack in BEST_OPTIONS]
-        if len(faces_u) <= BRUTE_FORCE_FACES:
-            options.append((min(pack_res, 512), True, {}, {}))
-    # xatlas' scale estimate saturates on small meshes (a bunny in metres, 0.06 m², packs into 350²
-    # of 1024²) and its charts depend on the scale: such a mesh is also unwrapped scaled up to
-    # NORMAL_AREA (the UVs are normalised, so only the layout changes)
-    scales = [1.0] + ([float(np.sqrt(NORMAL_AREA / total))] if total < SMALL_AREA else [])
-    candidates = [(1.0, *option) for option in options]
-    # scaled up: only the options that won there (bunny, igea at 2000-3000 faces): 'best' stays under 3 s
-    candidates += [
-        (scale, *option) for scale in scales[1:] for option in options if (option[2], option[3]) in SCALED_OPTIONS
-    ]
-    packed = []  # (score, score once filled to span the atlas, result, scale, cand_res, brute, padding, chart, pack)
-    for scale, cand_res, brute, chart, pack in candidates:
-        # the gap in the packing atlas's texels; xatlas' atlas comes out near cand_res a side
-        padding = max(1, int(round(gap * cand_res / resolution)))
-        result = _pack(
-            xatlas,
-            positions * np.float32(scale),
-            faces_u,
-            normals,
-            cap * total * scale**2,
-            cand_res,
-            padding,
-            brute,
-            chart,
-            pack,
-        )
-        if result is None:
-            continue
-        score = uv_area(result[2], result[1])
-        underfilled = not brute and result[4] < UNDERFILLED * cand_res
-        spanning = score * (cand_res / result[4]) ** 2 if underfilled else None
-        packed.append((score, spanning, result, scale, cand_res, brute, padding, chart, pack))
-    # fill the few underfilled candidates that promise most when scaled to span the atlas (each
-    # fill costs FILL_STEPS packings)
-    fillable = sorted((c for c in packed if c[1] is not None), key=lambda c: -c[1])[:FILL_CANDIDATES]
-    best = None
-    for score, _spanning, result, scale, cand_res, brute, padding, chart, pack in packed:
-        fill = 1.0
-        if any(c[2] is result for c in fillable):
-            score, result, fill = _fill(
-                xatlas,
-                positions * np.float32(scale),
-                faces_u,
-                normals,
-                cap * total * scale**2,
-                cand_res,
-                padding,
-                chart,
-                pack,
-                result,
-                score,
-            )
-        if best is None or score > best[0]:
-            best = (score, *result, scale, cand_res, brute, padding, chart, pack, fill)
+    padding = max(1, int(round(gap * pack_res / (2.0 * resolution))))
+    max_side = int(2 * padding * resolution // max(gap, 1))
+
+    chartings = FAST_CHARTINGS if quality == "fast" else CHARTINGS
+    fills = FILLS
+    if len(faces_u) > UNCAPPED_FACES:
+        chartings, fills = chartings[:1], LARGE_FILLS
+    # then smaller ones while none of a charting's packings kept the gap
+    retries = tuple((fills[-1][0] * FILL_SHRINK ** (i + 1), True) for i in range(FILL_RETRIES))
+    best, tried, discarded = None, 0, 0
+    for charting in chartings:
+        options = _PackOptions(padding, FIRST_FILL * max_side / np.sqrt(NORMAL_AREA))
+        packed, charts = _pack_mesh(xatlas, positions, faces_u, normals, charting, cap * NORMAL_AREA, options)
+        kept = 0
+        for i, ticket in enumerate(((None, True),) + fills + retries):
+            if i > len(fills) and kept:
+                break
+            if i:
+                # the side grows with the scale: aim at fill * max_side from the last packing's
+                fill, rotate = ticket
+                tpu = options.texels_per_unit * fill * max_side / packed.side
+                options = _PackOptions(padding, tpu, rotate)
+                packed = _pack_charts(xatlas, charts, options)
+            tried += 1
+            if packed.side > max_side:
+                discarded += 1
+                continue
+            kept += 1
+            score = uv_area(packed.uvs, packed.faces)
+            if best is None or score > best[0]:
+                best = (score, packed, charts, charting, options)
     if best is None:
-        raise UserError(f"xatlas could not pack the charts into one {resolution}x{resolution} atlas")
-    _, vmap, new_faces, uvs, atlas, side, scale, cand_res, brute, padding, chart, pack, fill = best
+        raise UserError(f"xatlas could not pack the charts {gap} texels apart on a {resolution}x{resolution} map")
+    _, packed, charts, charting, options = best
+    vmap = charts.vmap[packed.vmap]
     stats = {
-        "charts": int(atlas.chart_count),
-        "atlas_utilization": float(np.mean(atlas.utilization)),
-        "covered_fraction": covered_fraction(uvs, new_faces, min(int(resolution), SCORE_RESOLUTION)),
-        "atlas_size": [int(atlas.width), int(atlas.height)],
-        "pack_resolution": cand_res,
-        "pack_padding": round(padding * resolution / side, 2),
+        "charts": packed.charts,
+        "atlas_utilization": packed.utilization,
+        "covered_fraction": covered_fraction(packed.uvs, packed.faces, min(int(resolution), SCORE_RESOLUTION)),
+        "atlas_size": list(packed.size),
+        "pack_resolution": int(packed.side),
+        "pack_padding": round(2 * padding * resolution / packed.side, 2),
         "max_chart_area": cap,
         "uv_quality": quality,
-        "brute_force": bool(brute),
-        "chart_options": dict(chart),
-        "pack_options": dict(pack),
-        "fill_scale": round(float(fill), 4),
+        "charting": charting.changes(),
+        "fill": round(packed.side / max_side, 4),
+        "rotate_to_axis": options.rotate_to_axis,
         "position_scale": round(scale, 6),
-        "candidates": len(candidates),
-        "texels_per_unit": float(atlas.texels_per_unit) * scale * resolution / side,
+        "candidates": tried,
+        "discarded": discarded,
+        "texels_per_unit": packed.texels_per_unit * scale * resolution / packed.side,
         "unwrap_s": round(time.perf_counter() - t0, 4),
     }
-    return vmap, new_faces, uvs, stats
+    return vmap, packed.faces, packed.uvs, stats
 
 
-def _fill(
-    xatlas, positions, faces_u, normals, max_area, resolution, padding, chart_options, pack_options, result, score
-):
-    """Raise an underfilled packing's scale until it no longer fits one atlas; the best-covering
-    packing that fits, its score and its scale over xatlas' own estimate (1 = kept as it was).
+@dataclass(frozen=True)
+class _PackOptions:
+    """The pack options of one xatlas packing (the rest fixed: see :func:`_xatlas_pack_options`)."""
 
-    xatlas lays the charts out again at every scale, so the covered fraction grows with the scale
-    (about as its square) up to the first scale that spills into a second atlas.
-    """
-    spanning = resolution / result[4]
-    tpu = float(result[3].texels_per_unit) * spanning  # spans `resolution`
-    low, high, scale = 1.0, FILL_MAX_SCALE, 1.0
-    for _ in range(FILL_STEPS):
-        mid = 0.5 * (low + high)
-        atlas = _generate(
-            xatlas,
-            positions,
-            faces_u,
-            normals,
-            max_area,
-            resolution,
-            padding,
-            False,
-            chart_options,
-            pack_options,
-            tpu * mid,
-        )
-        if atlas.atlas_count != 1:
-            high = mid
-            continue
-        low = mid
-        candidate = _atlas_uvs(atlas)
-        candidate_score = uv_area(candidate[2], candidate[1])
-        if candidate_score > score:
-            score, result, scale = candidate_score, candidate, spanning * mid
-    return score, result, scale
+    padding: int  # texels dilated around each chart's raster on the packing atlas
+    texels_per_unit: float  # of the normalised mesh
+    rotate_to_axis: bool = True  # False: keep the orientation the charts come in
 
 
-def _generate(
-    xatlas,
-    positions,
-    faces_u,
-    normals,
-    max_area,
-    resolution,
-    padding,
-    brute,
-    chart_options,
-    pack_options,
-    texels_per_unit,
-):
-    """One xatlas run (charts and packing); the Atlas."""
+def _xatlas_pack_options(xatlas, options: _PackOptions):
+    """xatlas.PackOptions of one packing."""
+    pack = xatlas.PackOptions()
+    # resolution 0: one atlas that grows as the charts need (its side is checked afterwards)
+    pack.resolution = 0
+    pack.padding = int(options.padding)
+    pack.bilinear = False  # the gap comes from the padding alone
+    pack.texels_per_unit = float(options.texels_per_unit)
+    pack.rotate_charts_to_axis = bool(options.rotate_to_axis)
+    return pack
+
+
+def _pack_mesh(
+    xatlas, positions, faces_u, normals, charting: Charting, max_area: float, options: _PackOptions
+) -> tuple["_Packed", _Charts]:
+    """One charting's charts and their first packing."""
     chart = xatlas.ChartOptions()
+    for key, value in asdict(charting).items():
+        setattr(chart, key, value)
     if max_area > 0:
         chart.max_chart_area = float(max_area)
-    for key, value in chart_options.items():
-        setattr(chart, key, value)
     atlas = xatlas.Atlas()
     atlas.add_mesh(positions, faces_u, normals)
-    pack = xatlas.PackOptions()
-    pack.resolution = int(resolution)
-    pack.padding = int(padding)
-    pack.bilinear = True
-    pack.bruteForce = bool(brute)
-    for key, value in pack_options.items():
-        setattr(pack, key, value)
-    pack.texels_per_unit = float(texels_per_unit)
-    atlas.generate(chart, pack)
-    return atlas
+    atlas.generate(chart, _xatlas_pack_options(xatlas, options))
+    vmap, chart_faces, uvs = atlas[0]
+    # back from the atlas' normalised UVs to texels and to the mesh's units
+    chart_uvs = np.asarray(uvs, np.float64) * np.array([atlas.width, atlas.height]) / float(atlas.texels_per_unit)
+    chart_faces = np.ascontiguousarray(chart_faces, dtype=np.uint32)
+    charts = _Charts(
+        np.asarray(vmap, np.int64), chart_faces, chart_uvs.astype(np.float32), uv_area(chart_uvs, chart_faces)
+    )
+    # this packing's vertices are the charts' own
+    return replace(_packed(atlas), vmap=np.arange(len(charts.vmap), dtype=np.int64)), charts
 
 
-def _pack(xatlas, positions, faces_u, normals, max_area, resolution, padding, brute, chart_options, pack_options):
-    """One xatlas run; (vmap, faces, uvs, atlas, side) or None when it needs a second atlas."""
-    tpu = 0.0
-    for shrink in (1.0, 0.8, 0.6, 0.45, 0.3):
-        # 0: xatlas estimates the scale that fills `resolution`; if that spills into a second
-        # atlas, a smaller explicit scale
-        atlas = _generate(
-            xatlas,
-            positions,
-            faces_u,
-            normals,
-            max_area,
-            resolution,
-            padding,
-            brute,
-            chart_options,
-            pack_options,
-            0.0 if shrink == 1.0 else tpu * shrink,
-        )
-        if shrink == 1.0:
-            tpu = float(atlas.texels_per_unit)
-        if atlas.atlas_count == 1:
-            break
-    else:
-        return None
-    return _atlas_uvs(atlas)
+def _pack_charts(xatlas, charts: _Charts, options: _PackOptions) -> "_Packed":
+    """Another packing of computed charts (xatlas packs a UV mesh's islands without charting it again)."""
+    atlas = xatlas.Atlas()
+    atlas.add_uv_mesh(charts.uvs, charts.faces)
+    atlas.generate(xatlas.ChartOptions(), _xatlas_pack_options(xatlas, options))
+    return _packed(atlas)
 
 
-def _atlas_uvs(atlas):
-    """(vmap, faces, uvs, atlas, side) of a one-atlas xatlas result, UVs in our convention."""
+def _packed(atlas) -> "_Packed":
+    """A one-atlas xatlas result in our convention."""
     vmap, new_faces, uvs = atlas[0]
     # keep texels square: one scale for u and v (xatlas normalises each by its own size)
     w, h = int(atlas.width), int(atlas.height)
-    side = max(w, h)
+    side = max(w, h, 1)
     uvs = np.asarray(uvs, dtype=np.float64) * np.array([w / side, h / side])
     new_faces = np.asarray(new_faces, dtype=np.int64)
-    # xatlas' v runs down the atlas image: flip to our v-up if that mirrors the charts
-    t = uvs[new_faces]
-    signed = (t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1]) - (t[:, 1, 1] - t[:, 0, 1]) * (
-        t[:, 2, 0] - t[:, 0, 0]
-    )
-    if signed.sum() < 0:
+    # xatlas' v runs down the atlas image: flip to our v-up if that mirrors most of the area
+    if _signed_areas(uvs, new_faces).sum() < 0:
         uvs[:, 1] = 1.0 - uvs[:, 1]
-    return np.asarray(vmap, dtype=np.int64), new_faces, uvs, atlas, side
+    return _Packed(
+        np.asarray(vmap, dtype=np.int64),
+        new_faces,
+        uvs,
+        side,
+        (w, h),
+        float(np.mean(atlas.utilization)),
+        int(atlas.chart_count),
+        float(atlas.texels_per_unit),
+    )
+
+
+def _signed_areas(uvs: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m,) float64: twice each face's signed UV area, > 0 counter-clockwise with v up."""
+    t = np.asarray(uvs, np.float64)[faces]
+    return (t[:, 1, 0] - t[:, 0, 0]) * (t[:, 2, 1] - t[:, 0, 1]) - (t[:, 1, 1] - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0])

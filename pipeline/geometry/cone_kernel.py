@@ -10,8 +10,9 @@ down and ``kc`` across is (r + kr * H, c + kc * W)). Ratios are float64, UV unit
 
 import math
 
-import numba
 import numpy as np
+
+from pipeline.geometry.jit import numba
 
 # error_model='numpy': no zero-division checks in the inner loops (no divisor here can be zero)
 njit = numba.njit(cache=True, nogil=True, fastmath=False, boundscheck=False, error_model="numpy")

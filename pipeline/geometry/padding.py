@@ -1,9 +1,9 @@
 """Edge padding (dilation) of baked maps: fill texels near charts from the nearest source texel.
 
 The nearest source is SciPy's exact Euclidean feature transform (``distance_transform_edt`` with
-``return_indices=True``), computed by a compiled port of it (:mod:`pipeline.geometry.padding_kernel`)
-that makes the same decisions, ties included, in about a quarter of the CPU time and on every core
-(SciPy's own where numba is missing).
+``return_indices=True``), computed by a compiled port of it (``column_features`` / ``row_features`` of
+:mod:`pipeline.geometry._kernels`, Cython) that makes the same decisions, ties included, in about a
+quarter of the CPU time and on every core (SciPy's own where the extension was not built).
 """
 
 import os
@@ -16,13 +16,13 @@ ROW_BLOCK = 64  # rows per task of the row pass
 
 
 def _kernels():
-    """The compiled kernels (imported here so that importing this module stays cheap), or None
-    where numba is missing: then SciPy's own transform gives the same features."""
+    """The compiled kernels, or None where the extension was not built: then SciPy's own
+    transform gives the same features."""
     try:
-        from pipeline.geometry import padding_kernel
+        from pipeline.geometry import _kernels
     except ImportError:
         return None
-    return padding_kernel
+    return _kernels
 
 
 def _scipy_transform(source, fill, p2):

@@ -77,8 +77,8 @@ def rasterize(
     max_samples : int
         Samples generated per batch (memory bound of the numpy path).
     kernel : module, optional
-        :mod:`pipeline.geometry.raster_kernel` (the caller decides when numba is ready): the
-        samples in one compiled pass. The same output to the bit.
+        :mod:`pipeline.geometry._kernels` (its ``fill_spans``; the caller passes it where the
+        extension was built): the samples in one compiled pass. The same output to the bit.
 
     Returns
     -------
