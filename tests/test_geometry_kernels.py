@@ -69,6 +69,25 @@ def test_smooth_normals_weighting_and_the_zero_fallback():
     np.testing.assert_allclose(smooth_normals(np.zeros((3, 3)), np.array([[0, 1, 2]])), [[0, 0, 1]] * 3)
 
 
+def test_compiled_cross_products_and_normal_sums_match_numpy_to_the_bit(monkeypatch):
+    """The extension's face cross products and corner-order sums (a million-face high-poly's two
+    costliest load passes) against the numpy path, on a mesh with welded seams, int32 faces and
+    coordinates spanning six orders of magnitude."""
+    from pipeline.geometry import normals
+
+    if normals._kernels() is None:
+        pytest.fail("pipeline.geometry._kernels is not built: run `pip install -e .`")
+    rng = np.random.default_rng(7)
+    positions = rng.standard_normal((5000, 3)) * np.array([1e-3, 1.0, 1e3])
+    positions[4000:] = positions[:1000]  # split copies, welded by smooth_normals
+    faces = rng.integers(0, 5000, (20000, 3)).astype(np.int32)
+    compiled = (normals.face_cross(positions, faces), normals.smooth_normals(positions, faces))
+    monkeypatch.setattr(normals, "_kernels", lambda: None)
+    reference = (normals.face_cross(positions, faces), normals.smooth_normals(positions, faces))
+    for a, b in zip(compiled, reference):
+        assert a.dtype == b.dtype == np.float64 and np.array_equal(a, b)
+
+
 def test_weld_groups_equal_positions():
     p = np.array([[0, 0, 0], [1, 0, 0], [0, 0, 0], [1, 1e-9, 0]])
     assert weld_positions(p).tolist() == [0, 1, 0, 1]

@@ -400,8 +400,10 @@ def _validated(positions, faces, normals, uvs, path, role):
         raise UserError(
             f"{role} has {len(bad)} vertices with NaN or Inf coordinates (the first: vertex {bad[0] + 1})", path
         )
-    big = np.abs(positions).max(axis=1) > MAX_COORDINATE
-    if big.any():
+    # whole-array tests first, the per-row ones only to name the culprit (reductions along a row
+    # of 3 cost several times a flat pass on a million-face mesh)
+    if max(-float(positions.min()), float(positions.max())) > MAX_COORDINATE:
+        big = np.abs(positions).max(axis=1) > MAX_COORDINATE
         first = int(np.flatnonzero(big)[0])
         raise UserError(
             f"{role} vertex {first + 1} has a coordinate beyond +-{MAX_COORDINATE:g} "
@@ -425,7 +427,8 @@ def _validated(positions, faces, normals, uvs, path, role):
             normals = normals / length[:, None]
 
     cross = face_cross(positions, faces)
-    area2 = np.linalg.norm(cross, axis=1)
+    # np.linalg.norm(cross, axis=1), summed in its order ((x² + y²) + z²), without the row reduction
+    area2 = np.sqrt(cross[:, 0] * cross[:, 0] + cross[:, 1] * cross[:, 1] + cross[:, 2] * cross[:, 2])
     scale = float(np.ptp(positions, axis=0).max()) or 1.0
     good = area2 > (1e-12 * scale * scale)
     if not good.any():

@@ -170,3 +170,42 @@ def row_features(const int32_t[:, :] feat, Py_ssize_t r0, Py_ssize_t r1, int32_t
                 if p2 >= 0 and d1 <= p2:
                     fill[r, i] = 1
     free(g)
+
+
+def face_cross(const double[:, :] positions, const int64_t[:, :] faces, double[:, :] out):
+    """``(p1 - p0) x (p2 - p0)`` of every face into ``out`` (m, 3) float64: the numpy path's
+    subtractions and products in its order (:func:`pipeline.geometry.normals.face_cross`)."""
+    cdef Py_ssize_t f
+    cdef int64_t i0, i1, i2
+    cdef double x1, y1, z1, x2, y2, z2
+    with nogil:
+        for f in range(faces.shape[0]):
+            i0 = faces[f, 0]
+            i1 = faces[f, 1]
+            i2 = faces[f, 2]
+            x1 = positions[i1, 0] - positions[i0, 0]
+            y1 = positions[i1, 1] - positions[i0, 1]
+            z1 = positions[i1, 2] - positions[i0, 2]
+            x2 = positions[i2, 0] - positions[i0, 0]
+            y2 = positions[i2, 1] - positions[i0, 1]
+            z2 = positions[i2, 2] - positions[i0, 2]
+            out[f, 0] = y1 * z2 - z1 * y2
+            out[f, 1] = z1 * x2 - x1 * z2
+            out[f, 2] = x1 * y2 - y1 * x2
+
+
+def accumulate_corners(const int64_t[:, :] faces, const int64_t[:] group, const double[:, :] values,
+                       double[:, :] sums):
+    """Add every face's row of ``values`` (m, 3) into ``sums[group[v]]`` for each of its corners v:
+    corner 0 of every face first, then corner 1, then corner 2, the order ``numpy.bincount`` adds
+    them in :func:`pipeline.geometry.normals.smooth_normals` (so the float64 sums are the same to
+    the bit). ``sums`` (k, 3) starts at zero."""
+    cdef Py_ssize_t c, f
+    cdef int64_t g
+    with nogil:
+        for c in range(3):
+            for f in range(faces.shape[0]):
+                g = group[faces[f, c]]
+                sums[g, 0] += values[f, 0]
+                sums[g, 1] += values[f, 1]
+                sums[g, 2] += values[f, 2]

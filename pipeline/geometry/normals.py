@@ -1,4 +1,7 @@
-"""Face and vertex normals of triangle meshes, and position welding: pure numpy kernels.
+"""Face and vertex normals of triangle meshes, and position welding: pure numpy kernels, with
+compiled twins for the two passes a million-face high-poly spends most on (face cross products and
+the normals' sums; :mod:`pipeline.geometry._kernels`, the same values to the bit,
+tests/test_geometry_kernels.py).
 
 Counter-clockwise faces have outward normals. Vertex normals are sums of face normals over the
 faces around a vertex, weighted by face area (the face cross product's length is twice the area)
@@ -8,6 +11,15 @@ or by the corner angle, then normalised; a vertex whose sum vanishes gets +Z (ne
 from typing import Literal
 
 import numpy as np
+
+
+def _kernels():
+    """The compiled twins, or None where the extension was not built."""
+    try:
+        from pipeline.geometry import _kernels
+    except ImportError:
+        return None
+    return _kernels
 
 
 def face_cross(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -28,6 +40,11 @@ def face_cross(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
         Length twice the face area (object units squared).
     """
     positions = np.asarray(positions, dtype=np.float64)
+    kernel = _kernels()
+    if kernel is not None:
+        out = np.empty((len(faces), 3), dtype=np.float64)
+        kernel.face_cross(positions, np.asarray(faces, dtype=np.int64), out)
+        return out
     # np.take of one corner column at a time: 1.5-2x faster than fancy indexing rows on a
     # million faces (the same values)
     corners = np.ascontiguousarray(np.asarray(faces).T)
@@ -125,13 +142,20 @@ def smooth_normals(
     group = weld_positions(positions) if weld else np.arange(len(positions))
     k = int(group.max()) + 1
     # every face's normal added to its three corners' groups, corner 0 of all faces first
-    corner_group = group[faces.T.reshape(-1)]
-    columns = []
-    for j in range(3):
-        w = np.tile(fn[:, j], 3)
-        columns.append(np.bincount(corner_group, weights=w if weight is None else w * weight, minlength=k))
-    normals = np.stack(columns, axis=1)[group]
-    length = np.linalg.norm(normals, axis=1)
+    kernel = _kernels() if weight is None else None
+    if kernel is not None:
+        sums = np.zeros((k, 3), dtype=np.float64)
+        kernel.accumulate_corners(np.asarray(faces, dtype=np.int64), group, np.asarray(fn, dtype=np.float64), sums)
+    else:
+        corner_group = group[faces.T.reshape(-1)]
+        columns = []
+        for j in range(3):
+            w = np.tile(fn[:, j], 3)
+            columns.append(np.bincount(corner_group, weights=w if weight is None else w * weight, minlength=k))
+        sums = np.stack(columns, axis=1)
+    normals = sums[group]
+    # np.linalg.norm(normals, axis=1) in its order, without the slow row reduction
+    length = np.sqrt(normals[:, 0] * normals[:, 0] + normals[:, 1] * normals[:, 1] + normals[:, 2] * normals[:, 2])
     fallback = ~(length > 1e-20)
     normals[fallback] = (0.0, 0.0, 1.0)
     length[fallback] = 1.0
