@@ -5,9 +5,9 @@
 
 The ceiling is Embree's throughput for the very rays the bake casts, with no Python in the way: the
 rays are packed once into ``RTCRayHit16`` packets (the layout ``pipeline.bake.rays`` uses) and a
-compiled loop (numba, calling ``rtcIntersect16`` through its C address; nogil) traces them, on one
-thread (per-core rate) and on every core at once (the machine's rate; packets split evenly among
-threads). Beside it, the same loop on a trivial scene (two triangles, a coherent grid of rays
+compiled loop (``pipeline.bake._kernels.intersect_packets``, calling ``rtcIntersect16`` through its
+C address without the GIL) traces them, on one thread (per-core rate) and on every core at once
+(the machine's rate; the packets in 8 equal chunks a thread, each taken by the next free thread). Beside it, the same loop on a trivial scene (two triangles, a coherent grid of rays
 straight down: Embree's best case) bounds what packets of 16 can do at all.
 
 Our figures, for the same rays:
@@ -119,7 +119,9 @@ def embree_rate(trace, scene_impl, buf, pristine, threads, repeat):
     best_wall, best_cpu = np.inf, np.inf
     for _ in range(repeat):
         np.copyto(buf, pristine)
-        shares = np.linspace(0, npk, threads + 1).astype(np.int64)
+        # 8 chunks a thread, taken as threads come free (as the bake's tiles are): the outward legs
+        # come first and cost more than the inward ones, so halves would leave one thread idle
+        shares = np.linspace(0, npk, (8 if threads > 1 else 1) * threads + 1).astype(np.int64)
 
         def run(j, shares=shares):
             c0 = time.thread_time()
@@ -131,7 +133,7 @@ def embree_rate(trace, scene_impl, buf, pristine, threads, repeat):
             cpu = [run(0)]
         else:
             with ThreadPoolExecutor(threads) as pool:
-                cpu = list(pool.map(run, range(threads)))
+                cpu = list(pool.map(run, range(len(shares) - 1)))
         best_wall = min(best_wall, time.perf_counter() - w0)
         best_cpu = min(best_cpu, sum(cpu))
     return n_rays / best_wall, n_rays / best_cpu

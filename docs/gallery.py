@@ -92,8 +92,11 @@ def markdown(rows, res, size, angle):
         )
     lines.append("")
     lines.append(
-        "A low score with a cage (spot onto its 188-vertex control mesh) is the silhouette: the cage's "
-        "outline, which no parallax technique changes (the maps shade the interior)."
+        "With a cage (spot onto its 188-vertex control mesh) the error is the silhouette: the cage's "
+        "outline lies outside the high-poly's. Normal mapping keeps it; pom and cone march below the "
+        "curved surface and drop the pixels whose ray leaves the relief without meeting it, so their "
+        "outline comes close to the high-poly's ([docs/TECHNIQUES.md](docs/TECHNIQUES.md), the curved "
+        "reference)."
     )
     lines.append("")
     for r in rows:
