@@ -7,7 +7,8 @@ The ceiling is Embree's throughput for the very rays the bake casts, with no Pyt
 rays are packed once into ``RTCRayHit16`` packets (the layout ``pipeline.bake.rays`` uses) and a
 compiled loop (``pipeline.bake._kernels.intersect_packets``, calling ``rtcIntersect16`` through its
 C address without the GIL) traces them, on one thread (per-core rate) and on every core at once
-(the machine's rate; the packets in 8 equal chunks a thread, each taken by the next free thread). Beside it, the same loop on a trivial scene (two triangles, a coherent grid of rays
+(the machine's rate; the packets in 8 equal chunks a thread, each taken by the next free thread).
+Beside it, the same loop on a trivial scene (two triangles, a coherent grid of rays
 straight down: Embree's best case) bounds what packets of 16 can do at all.
 
 Our figures, for the same rays:
