@@ -88,6 +88,30 @@ def test_compiled_cross_products_and_normal_sums_match_numpy_to_the_bit(monkeypa
         assert a.dtype == b.dtype == np.float64 and np.array_equal(a, b)
 
 
+def test_compiled_welding_forms_weld_positions_groups():
+    """The hash-table welding of smooth_normals gives the partition weld_positions' sort gives
+    (labels may differ), on duplicated, near-duplicate (below and above the 1e-6 rounding) and
+    degenerate (one point) vertex sets."""
+    from pipeline.geometry import normals
+
+    kernel = normals._kernels()
+    if kernel is None:
+        pytest.fail("pipeline.geometry._kernels is not built: run `pip install -e .`")
+    rng = np.random.default_rng(11)
+    base = rng.standard_normal((3000, 3)) * np.array([1e-2, 1.0, 1e2])
+    cases = [
+        np.concatenate([base, base[:1000], base[:500] + 1e-9, base[500:900] + 1e-3]),
+        np.round(rng.random((5000, 3)), 2),
+        np.zeros((7, 3)),
+    ]
+    for positions in cases:
+        expected = weld_positions(positions)
+        group = np.empty(len(positions), np.int64)
+        count = kernel.weld_groups(positions, group)
+        pairs = np.unique(np.stack([expected, group], axis=1), axis=0)
+        assert count == expected.max() + 1 == len(pairs)  # a bijection between the two labellings
+
+
 def test_weld_groups_equal_positions():
     p = np.array([[0, 0, 0], [1, 0, 0], [0, 0, 0], [1, 1e-9, 0]])
     assert weld_positions(p).tolist() == [0, 1, 0, 1]

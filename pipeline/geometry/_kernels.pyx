@@ -1,7 +1,8 @@
 # cython: language_level=3, boundscheck=False, wraparound=False, cdivision=True, initializedcheck=False
 """The geometry kernels the bake runs compiled (Cython, built at install): the raster's sample loop
-(:func:`pipeline.geometry.raster.rasterize`) and SciPy's exact Euclidean feature transform
-(:func:`pipeline.geometry.padding.feature_transform`).
+(:func:`pipeline.geometry.raster.rasterize`), SciPy's exact Euclidean feature transform
+(:func:`pipeline.geometry.padding.feature_transform`), and the high-poly's face cross products,
+position welding and normal sums (:mod:`pipeline.geometry.normals`).
 
 Every kernel releases the GIL (the bake runs them on one thread per core).
 
@@ -28,7 +29,8 @@ Indices are never negative (``wraparound=False``). Arrays may have any strides; 
 read and written as bytes (0 / 1).
 """
 
-from libc.stdint cimport int32_t, int64_t
+from libc.math cimport rint
+from libc.stdint cimport int32_t, int64_t, uint64_t
 from libc.stdlib cimport free, malloc
 
 
@@ -209,3 +211,72 @@ def accumulate_corners(const int64_t[:, :] faces, const int64_t[:] group, const 
                 sums[g, 0] += values[f, 0]
                 sums[g, 1] += values[f, 1]
                 sums[g, 2] += values[f, 2]
+
+
+def weld_groups(const double[:, :] positions, int64_t[:] group):
+    """Groups of vertices at equal positions, as :func:`pipeline.geometry.normals.weld_positions`
+    (6 decimals) forms them: the same rounded coordinates (``rint((p - min) / scale * 1e6)``, in its
+    order of operations) packed into the same 63-bit key, grouped with a hash table instead of a sort.
+    Groups are numbered in order of first appearance (not weld_positions' lexicographic order):
+    for sums over groups, where only which vertices share a group matters. Returns the group count.
+
+    positions : (n, 3) float64; group : (n,) int64 (written).
+    """
+    cdef Py_ssize_t n = positions.shape[0], i, slot
+    cdef double lo[3]
+    cdef double hi[3]
+    cdef double scale, v
+    cdef int64_t key, q0, q1, q2, count = 0
+    cdef Py_ssize_t size = 16
+    cdef uint64_t h
+    cdef int shift
+    while size < 2 * n:
+        size <<= 1
+    shift = 64
+    slot = size
+    while slot > 1:
+        slot >>= 1
+        shift -= 1
+    cdef int64_t *keys = <int64_t *> malloc(size * sizeof(int64_t))
+    cdef int64_t *labels = <int64_t *> malloc(size * sizeof(int64_t))
+    if keys == NULL or labels == NULL:
+        free(keys)
+        free(labels)
+        raise MemoryError()
+    with nogil:
+        for i in range(3):
+            lo[i] = positions[0, i]
+            hi[i] = positions[0, i]
+        for slot in range(1, n):
+            for i in range(3):
+                v = positions[slot, i]
+                if v < lo[i]:
+                    lo[i] = v
+                if v > hi[i]:
+                    hi[i] = v
+        scale = hi[0] - lo[0]
+        if hi[1] - lo[1] > scale:
+            scale = hi[1] - lo[1]
+        if hi[2] - lo[2] > scale:
+            scale = hi[2] - lo[2]
+        if scale == 0.0:
+            scale = 1.0
+        for slot in range(size):
+            labels[slot] = -1
+        for i in range(n):
+            q0 = <int64_t> rint(((positions[i, 0] - lo[0]) / scale) * 1000000.0)
+            q1 = <int64_t> rint(((positions[i, 1] - lo[1]) / scale) * 1000000.0)
+            q2 = <int64_t> rint(((positions[i, 2] - lo[2]) / scale) * 1000000.0)
+            key = (q0 << 42) | (q1 << 21) | q2
+            h = (<uint64_t> key) * <uint64_t> 0x9E3779B97F4A7C15
+            slot = <Py_ssize_t> (h >> shift)
+            while labels[slot] >= 0 and keys[slot] != key:
+                slot = (slot + 1) & (size - 1)
+            if labels[slot] < 0:
+                keys[slot] = key
+                labels[slot] = count
+                count += 1
+            group[i] = labels[slot]
+    free(keys)
+    free(labels)
+    return count

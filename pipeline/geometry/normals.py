@@ -1,7 +1,7 @@
 """Face and vertex normals of triangle meshes, and position welding: pure numpy kernels, with
-compiled twins for the two passes a million-face high-poly spends most on (face cross products and
-the normals' sums; :mod:`pipeline.geometry._kernels`, the same values to the bit,
-tests/test_geometry_kernels.py).
+compiled twins for the passes a million-face high-poly spends most on (face cross products, the
+welding of equal positions and the normals' sums; :mod:`pipeline.geometry._kernels`, the same values
+to the bit, tests/test_geometry_kernels.py).
 
 Counter-clockwise faces have outward normals. Vertex normals are sums of face normals over the
 faces around a vertex, weighted by face area (the face cross product's length is twice the area)
@@ -139,11 +139,18 @@ def smooth_normals(
         weight = None
     else:
         raise ValueError(f"weighting must be 'area' or 'angle', not {weighting!r}")
-    group = weld_positions(positions) if weld else np.arange(len(positions))
+    kernel = _kernels()
+    if not weld:
+        group = np.arange(len(positions))
+    elif kernel is not None and len(positions):
+        # the same groups as weld_positions, numbered differently (only the sums over them matter)
+        group = np.empty(len(positions), dtype=np.int64)
+        kernel.weld_groups(positions, group)
+    else:
+        group = weld_positions(positions)
     k = int(group.max()) + 1
     # every face's normal added to its three corners' groups, corner 0 of all faces first
-    kernel = _kernels() if weight is None else None
-    if kernel is not None:
+    if kernel is not None and weight is None:
         sums = np.zeros((k, 3), dtype=np.float64)
         kernel.accumulate_corners(np.asarray(faces, dtype=np.int64), group, np.asarray(fn, dtype=np.float64), sums)
     else:
