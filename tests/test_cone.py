@@ -162,6 +162,8 @@ CASES = [  # name, depth, tile, most cones constrained
     ("non-square 20x28", lambda: _smooth((20, 28), 2.0, 3, levels=40), True, True),
     ("non-square 9x17 clamp", lambda: _smooth((9, 17), 1.5, 4), False, True),
     ("noise 16x16", lambda: _noise((16, 16), 5), True, True),
+    # the kernel searches texels of a row in groups of 4: a last group of 3 (23 = 5 * 4 + 3)
+    ("groups 11x23", lambda: _smooth((11, 23), 1.5, 8, levels=30), True, True),
     ("one row 1x7", lambda: _noise((1, 7), 6), True, False),
     ("tiny 3x2 clamp", lambda: _noise((3, 2), 7), False, False),
     ("one texel", lambda: np.full((1, 1), 0.5, np.float32), True, False),

@@ -60,3 +60,43 @@ def test_intersect_agrees_with_embreex(scene_and_rays):
     np.testing.assert_array_equal(f1, f2)
     hit = f1 >= 0
     np.testing.assert_allclose(t1[hit], t2[hit], rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("buffers", [False, True])
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("k", [5000, 13, 0])
+def test_both_legs_in_one_call_match_two_intersect_calls(scene_and_rays, monkeypatch, k, compiled, buffers):
+    """The bake's legs (out to tfar, then in to min(back, t_out) where kept) in one compiled call,
+    or in two calls where the kernel is not loaded, into fresh arrays or the caller's (views of
+    larger ones, holding stale values): the answers and the ray count of two ``intersect`` calls
+    on the ctypes path, to the bit."""
+    scene, o, d, tfar = scene_and_rays
+    if not compiled:
+        monkeypatch.setattr(rays, "_kernel", False)  # as where the extension failed its check
+    out = None
+    if buffers:
+        cap = k + 40
+        out = tuple(
+            np.full(shape, 7, dtype)[..., :k]
+            for shape, dtype in [(cap, np.float32), (cap, np.int64), ((2, cap), np.float32)] * 2
+        )
+    o, d, tfar = np.ascontiguousarray(o[:k].T), np.ascontiguousarray(d[:k].T), tfar[:k]
+    keep = np.arange(k) % 11 != 3  # some samples without an inward leg
+    back = np.float32(0.4)  # shorter than some outward hits: both bounds of the inward leg occur
+    before = scene.rays_cast
+    got = scene.intersect_legs(o, d, tfar, keep, back, out=out)
+    cast = scene.rays_cast - before
+    if buffers:
+        assert all(np.shares_memory(x, y) for x, y in zip(got, out) if k)
+    ta, fa, uva = scene._intersect_python(o, d, tfar, None, 1)
+    tf_in = np.where(keep, np.minimum(back, ta), -1.0).astype(np.float32)
+    tb, fb, uvb = scene._intersect_python(o, -d, tf_in, None, 1)
+    for x, y in zip(got, (ta, fa, uva.T, tb, fb, uvb.T)):
+        assert x.dtype == y.dtype
+        np.testing.assert_array_equal(x, y)
+    assert cast == np.count_nonzero(tfar >= 0) + np.count_nonzero(tf_in >= 0)
+    if k > 16:
+        # the inward leg from inside the unit sphere reaches it only where back allows
+        assert (fb >= 0).any() and (fa >= 0).any()
+        assert np.isinf(tb[~keep]).all() and (fb[~keep] == -1).all()
+        assert (tb[fb >= 0] <= np.minimum(back, ta[fb >= 0])).all()

@@ -125,6 +125,118 @@ def trace_slots(uintptr_t fn, uintptr_t valid, uintptr_t scene, float[:, ::1] pa
                     uv_out[1, r] = p[16 * LANES + j]
 
 
+cdef inline void packet_fixed(float *p) noexcept nogil:
+    """The ray fields of an ``RTCRayHit16`` that Embree never writes."""
+    cdef uint32_t *ints = <uint32_t *> p
+    cdef Py_ssize_t j
+    for j in range(LANES):
+        p[3 * LANES + j] = 0.0  # tnear
+        p[7 * LANES + j] = 0.0  # time
+        ints[9 * LANES + j] = INVALID  # mask: every bit
+        ints[10 * LANES + j] = 0  # id
+        ints[11 * LANES + j] = 0  # flags
+
+
+cdef Py_ssize_t trace_packet(intersect16_t call, void *valid, void *scene, float *p, const float *ox,
+                             const float *oy, const float *oz, const float *dx, const float *dy,
+                             const float *dz, float sign, const float *tfar, Py_ssize_t base, Py_ssize_t n,
+                             float *t_out, int64_t *prim_out, float *u_out, float *v_out) noexcept nogil:
+    """One packet (``packet_fixed`` done): rays ``base <= r < base + n`` (``n <= 16``) in lanes
+    ``r - base``, the rest empty (at the origin along +z, tfar -1 < tnear: ``trace_slots``' padding);
+    origins ``o``, directions ``sign * d`` (planes). The answers go to the outputs; ``tfar`` may be
+    ``t_out`` itself (read before the call). Returns the rays with ``tfar >= 0``."""
+    cdef uint32_t *ints = <uint32_t *> p
+    cdef Py_ssize_t j, r, cast = 0
+    cdef float tf
+    for j in range(n):
+        r = base + j
+        tf = tfar[r]
+        cast += tf >= 0
+        p[0 * LANES + j] = ox[r]
+        p[1 * LANES + j] = oy[r]
+        p[2 * LANES + j] = oz[r]
+        p[4 * LANES + j] = sign * dx[r]
+        p[5 * LANES + j] = sign * dy[r]
+        p[6 * LANES + j] = sign * dz[r]
+        p[8 * LANES + j] = tf
+    for j in range(n, LANES):
+        p[0 * LANES + j] = 0.0
+        p[1 * LANES + j] = 0.0
+        p[2 * LANES + j] = 0.0
+        p[4 * LANES + j] = 0.0
+        p[5 * LANES + j] = 0.0
+        p[6 * LANES + j] = 1.0
+        p[8 * LANES + j] = -1.0
+    for j in range(LANES):
+        ints[18 * LANES + j] = INVALID  # geomID
+        ints[19 * LANES + j] = INVALID  # instID
+    call(valid, scene, <void *> p, NULL)
+    for j in range(n):
+        r = base + j
+        if ints[18 * LANES + j] == INVALID:
+            t_out[r] = INFINITY
+            prim_out[r] = -1
+            u_out[r] = 0.0
+            v_out[r] = 0.0
+        else:
+            t_out[r] = p[8 * LANES + j]
+            prim_out[r] = ints[17 * LANES + j]
+            u_out[r] = p[15 * LANES + j]
+            v_out[r] = p[16 * LANES + j]
+    return cast
+
+
+def trace_legs(uintptr_t fn, uintptr_t valid, uintptr_t scene, float[:, ::1] packet, const float[:, ::1] o,
+               const float[:, ::1] d, const float[::1] tfar, const unsigned char[::1] keep, float back,
+               float[::1] ta, int64_t[::1] fa, float[:, :] uva, float[::1] tb, int64_t[::1] fb,
+               float[:, :] uvb):
+    """The bake's two legs of each sample's ray in one call: out along ``d`` to ``tfar``, then in
+    along ``-d`` to ``min(back, ta)`` where ``keep`` (else ``tfar`` -1: an empty segment). Each leg's
+    rays are in order, 16 a packet, the last padded: the packets ``trace_slots`` builds with an
+    empty ``slots`` from ``d``, ``tfar`` and from ``-d``, ``np.where(keep, np.minimum(back, ta), -1)``,
+    so the answers are the same to the bit. Each packet's inward leg is traced right after its
+    outward one (the same rays, the same part of the BVH, still in cache).
+
+    packet : (21, 16) float32, C-contiguous, 64-byte aligned (work buffer)
+    o, d : (3, k) float32; tfar : (k,) float32; keep : (k,) bool; back : float32
+    ta, tb : (k,) float32 (inf: missed); fa, fb : (k,) int64 (-1: missed); uva, uvb : (2, k)
+    float32, contiguous rows (0: missed), written. Returns the rays traced with ``tfar >= 0``
+    (both legs).
+    """
+    cdef Py_ssize_t k = tfar.shape[0], i, base, n, cast = 0
+    if packet.shape[0] < 21 or packet.shape[1] != LANES:
+        raise ValueError("packet must be a (21, 16) float32 buffer")
+    if (o.shape[0] < 3 or d.shape[0] < 3 or o.shape[1] != k or d.shape[1] != k or keep.shape[0] != k
+            or ta.shape[0] != k or fa.shape[0] != k or tb.shape[0] != k or fb.shape[0] != k
+            or uva.shape[0] != 2 or uva.shape[1] != k or uvb.shape[0] != 2 or uvb.shape[1] != k):
+        raise ValueError("trace_legs: arrays of different lengths")
+    if uva.strides[1] != sizeof(float) or uvb.strides[1] != sizeof(float):
+        raise ValueError("trace_legs: uva and uvb need contiguous rows")
+    if k == 0:
+        return 0
+    cdef intersect16_t call = <intersect16_t> fn
+    cdef float *p = &packet[0, 0]
+    cdef const float *ox = &o[0, 0]
+    cdef const float *oy = &o[1, 0]
+    cdef const float *oz = &o[2, 0]
+    cdef const float *dx = &d[0, 0]
+    cdef const float *dy = &d[1, 0]
+    cdef const float *dz = &d[2, 0]
+    cdef float x
+    with nogil:
+        packet_fixed(p)
+        for base in range(0, k, 16):
+            n = k - base if k - base < LANES else LANES
+            cast += trace_packet(call, <void *> valid, <void *> scene, p, ox, oy, oz, dx, dy, dz, 1.0, &tfar[0],
+                                 base, n, &ta[0], &fa[0], &uva[0, 0], &uva[1, 0])
+            for i in range(base, base + n):  # np.minimum(back, ta) is back where back < ta, else ta
+                x = ta[i]
+                tb[i] = (back if back < x else x) if keep[i] else <float> -1.0
+            cast += trace_packet(call, <void *> valid, <void *> scene, p, ox, oy, oz, dx, dy, dz, -1.0, &tb[0],
+                                 base, n, &tb[0], &fb[0], &uvb[0, 0], &uvb[1, 0])
+    return cast
+
+
 # ------------------------------------------------------------------------------------- shading
 
 

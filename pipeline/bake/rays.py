@@ -6,7 +6,8 @@ Two ways in, same answers:
   ``embreex`` wheel ships. The high-poly's arrays are shared with Embree (no copy), the BVH is
   built by Embree's own threads, and rays go in coherent 16-ray packets (``rtcIntersect16``).
   A compiled loop (``trace_slots`` of :mod:`pipeline.bake._kernels`, Cython) calls Embree on every
-  packet of a batch without the GIL, so one Python thread per core traces at Embree's own rate (the
+  packet of a batch without the GIL (``trace_legs``: the bake's outward and inward legs, each
+  packet's two in a row), so one Python thread per core traces at Embree's own rate (the
   interpreter, calling packet by packet through ``ctypes``, halved it and held the GIL between
   calls: ``PARALLAX_RAYS=ctypes`` still does that, and does where the extension was not built). The
   library's major version and the packet layout are checked once per process on a one-triangle
@@ -158,6 +159,81 @@ class RayScene:
             self.rays_cast += cast  # rays with tfar < 0 are empty segments (packet padding)
         return t, prim, uv.T
 
+    def intersect_legs(
+        self,
+        origins: np.ndarray,
+        directions: np.ndarray,
+        tfar: np.ndarray,
+        keep: np.ndarray,
+        back: np.float32,
+        out: tuple[np.ndarray, ...] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The bake's two legs of each sample's ray, on the calling thread: out along ``d`` up to
+        ``tfar``, then in along ``-d`` up to ``min(back, t_out)`` where ``keep`` (an empty segment
+        elsewhere); the answers of :meth:`intersect` on each leg, rays in order, to the bit.
+
+        Parameters
+        ----------
+        origins, directions : (3, k) float32
+            Planes (C-contiguous rows avoid a copy).
+        tfar : (k,) float32
+            The outward leg's ends (< 0: an empty segment).
+        keep : (k,) bool
+            Samples whose inward leg is traced.
+        back : float32
+        out : tuple, optional
+            Arrays to write the answers into (a caller's buffers, reused from call to call: no
+            fresh pages to fault in): ``ta``, ``fa``, ``uva`` (2, k) with contiguous rows, ``tb``,
+            ``fb``, ``uvb``, of the dtypes returned.
+
+        Returns
+        -------
+        ta, fa, uva, tb, fb, uvb
+            :meth:`intersect`'s ``t`` (k,) float32, ``face`` (k,) int64 and ``uv`` (k, 2) float32
+            of the outward leg, then of the inward one (views of ``out`` where given).
+        """
+        k = len(tfar)
+        if out is None:
+            out = (
+                np.empty(k, dtype=np.float32),
+                np.empty(k, dtype=np.int64),
+                np.empty((2, k), dtype=np.float32),
+                np.empty(k, dtype=np.float32),
+                np.empty(k, dtype=np.int64),
+                np.empty((2, k), dtype=np.float32),
+            )
+        ta, fa, uva, tb, fb, uvb = out
+        kernel = _compiled_kernel() if self.backend == "direct" else None
+        if kernel is None:  # while the kernel loads, or without it: two calls, the same answers
+            o, d = np.asarray(origins).T, np.asarray(directions).T
+            for dst, src in zip((ta, fa, uva.T), self.intersect(o, d, tfar, threads=1)):
+                dst[...] = src
+            tf_in = np.where(keep, np.minimum(back, ta), -1.0)
+            for dst, src in zip((tb, fb, uvb.T), self.intersect(o, -d, tf_in, threads=1)):
+                dst[...] = src
+            return ta, fa, uva.T, tb, fb, uvb.T
+        impl = self._impl
+        cast = kernel.trace_legs(
+            impl.lib.intersect16_address,
+            impl._valid.ctypes.data,
+            impl.scene,
+            _thread_packet(),
+            np.ascontiguousarray(origins, dtype=np.float32),
+            np.ascontiguousarray(directions, dtype=np.float32),
+            np.ascontiguousarray(tfar, dtype=np.float32),
+            np.ascontiguousarray(keep, dtype=bool).view(np.uint8),
+            np.float32(back),
+            ta,
+            fa,
+            uva,
+            tb,
+            fb,
+            uvb,
+        )
+        with self._lock:
+            self.rays_cast += cast  # rays with tfar < 0 are empty segments (packet padding)
+        return ta, fa, uva.T, tb, fb, uvb.T
+
     def _intersect_compiled(self, kernel, o, d, tf, groups, threads):
         """Packing, tracing and unpacking in compiled code (pipeline.bake._kernels), no GIL."""
         k = len(tf)
@@ -263,6 +339,17 @@ def packet_lanes(groups: np.ndarray | None, k: int) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------------- direct
+
+
+_PACKETS = threading.local()
+
+
+def _thread_packet():
+    """The calling thread's (21, 16) float32 packet buffer, 64-byte aligned, made once and reused."""
+    packet = getattr(_PACKETS, "packet", None)
+    if packet is None:
+        packet = _PACKETS.packet = _aligned(_PACKET_BYTES).view(np.float32).reshape(_ROWS, 16)
+    return packet
 
 
 def _aligned(nbytes, align=64):

@@ -95,10 +95,11 @@ class SampleShader:
             t_out = np.empty(s, dtype=np.float32)
             cos_a = np.empty(s, dtype=np.float32)
             kernel.sample_rays(self.coef, face, b1, b2, valid, self.front, self.cage, a, d_out, t_out, cos_a)
-            p, d_in = a[0:3], -d_out
         with stage("rays"):
-            ta, fa, uva = self.scene.intersect(p.T, d_out.T, t_out, threads=1)
-            tb, fb, uvb = self.scene.intersect(p.T, d_in.T, np.where(valid, np.minimum(self.back, ta), -1.0), threads=1)
+            # out to t_out, then in to min(back, ta): one compiled call, no numpy between the legs
+            ta, fa, uva, tb, fb, uvb = self.scene.intersect_legs(
+                a[0:3], d_out, t_out, valid, self.back, out=_ray_buffers(s)
+            )
         with stage("shading"):
             h = np.empty(s, dtype=np.float32)
             hit = np.empty(s, dtype=bool)
@@ -191,6 +192,30 @@ class SampleShader:
                 maps.world_to_tangent_planar(hn, tan[:, hit], nrm[:, hit], self.face_w[face[hit]])
             )[0]
         return h.astype(np.float32, copy=False), hit, tn
+
+
+_RAY_BUFFERS = threading.local()
+
+
+def _ray_buffers(s):
+    """The calling thread's outputs for :meth:`RayScene.intersect_legs`, sized for ``s`` samples:
+    reused from tile to tile (``shade_hits`` is done with them before the thread's next tile), so
+    the ray kernel writes to memory already mapped rather than faulting in fresh pages each tile.
+    """
+    bufs = getattr(_RAY_BUFFERS, "bufs", None)
+    if bufs is None or len(bufs[0]) < s:
+        bufs = _RAY_BUFFERS.bufs = tuple(
+            np.empty(shape, dtype)
+            for shape, dtype in (
+                (s, np.float32),
+                (s, np.int64),
+                ((2, s), np.float32),
+                (s, np.float32),
+                (s, np.int64),
+                ((2, s), np.float32),
+            )
+        )
+    return tuple(b[..., :s] for b in bufs)
 
 
 def _facing(ta, fa, tb, fb, nrm, face_n):

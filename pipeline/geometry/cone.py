@@ -18,8 +18,8 @@ Encoding (``cone.png``, written by :mod:`pipeline.asset.cone_png`): ``e = sqrt(r
 16-bit grid, rounded down, so the decoded ``e * e`` is never wider than the baked cone.
 
 The kernel (a branch-and-bound search per texel over a pyramid of the shallowest descending side
-per direction, compiled with numba, rows spread over threads), its proof of exactness, the shader
-loop and measurements are in ``docs/CONE.md``.
+per direction, one walk for each 4 texels of a row, compiled with numba, rows spread over threads),
+its proof of exactness, the shader loop and measurements are in ``docs/CONE.md``.
 """
 
 import math
