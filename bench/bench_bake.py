@@ -37,7 +37,20 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-STAGES = ("load", "lowpoly", "unwrap", "tangents", "kernels", "raster", "rays", "shading", "hits", "padding", "export")
+STAGES = (
+    "load",
+    "lowpoly",
+    "unwrap",
+    "tangents",
+    "bvh",
+    "probes",
+    "raster",
+    "rays",
+    "shading",
+    "hits",
+    "padding",
+    "export",
+)
 
 
 def _cube_case(folder):

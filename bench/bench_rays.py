@@ -181,24 +181,7 @@ def bake_rate(name, res, timeout=600):
     case = cases_mod.build_case(name)
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "asset")
-        cmd = [
-            sys.executable,
-            "-m",
-            "parallax.cli",
-            "bake",
-            str(case.high),
-            "--low",
-            str(case.low),
-            "--out",
-            out,
-            "--resolution",
-            str(res),
-            "--front",
-            repr(case.front),
-            "--back",
-            repr(case.back),
-            "--quiet",
-        ]
+        cmd = cases_mod.ours_command(case, res, out)
         subprocess.run(cmd, check=True, cwd=REPO, timeout=timeout)
         st = json.loads(Path(out, "asset.json").read_text())["stats"]
     return st["rays"] / st["timings_s"]["rays"], st["timings_s"]["rays"], st["rays"]

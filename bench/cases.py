@@ -20,6 +20,7 @@ sphere1m
     ``r(u) = 1 + 0.03 * sin(16 u_x) sin(16 u_y) sin(16 u_z)`` onto the same low as ``sphere``.
 """
 
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -210,6 +211,29 @@ def build_case(name, folder=None, force=False, data=None):
         # base level just outside the low (2.082 vs 2.08), bump peaks at 4.34: heights up to ~2.3
         return Case(name, high, low, front=2.5, back=0.25)
     raise ValueError(f"unknown case {name!r}: use one of {', '.join(CASE_NAMES)}")
+
+
+def ours_command(case, res, out):
+    """``parallax bake`` of ``case`` at ``res`` into ``out``, quiet, with the case's ray window (the
+    command every benchmark times as ours)."""
+    return [
+        sys.executable,
+        "-m",
+        "parallax.cli",
+        "bake",
+        str(case.high),
+        "--low",
+        str(case.low),
+        "--out",
+        str(out),
+        "--resolution",
+        str(res),
+        "--quiet",
+        "--front",
+        repr(case.front),
+        "--back",
+        repr(case.back),
+    ]
 
 
 def _atomic(path, write):

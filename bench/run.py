@@ -135,20 +135,7 @@ def tool_command(tool, case, res, out, args):
     """The command line that bakes ``case`` at ``res`` with ``tool`` into ``out``."""
     common = ["--front", repr(case.front), "--back", repr(case.back), "--padding", str(args.padding)]
     if tool == "ours":
-        cmd = [
-            sys.executable,
-            "-m",
-            "parallax.cli",
-            "bake",
-            str(case.high),
-            "--low",
-            str(case.low),
-            "--out",
-            str(out),
-            "--resolution",
-            str(res),
-            "--quiet",
-        ] + common
+        cmd = cases_mod.ours_command(case, res, out) + ["--padding", str(args.padding)]
         if args.supersample > 1:
             cmd += ["--supersample", str(args.supersample)]
         return cmd

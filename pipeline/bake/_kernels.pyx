@@ -39,6 +39,18 @@ def intersect_packets(uintptr_t fn, uintptr_t valid, uintptr_t scene, uintptr_t 
             call(<void *> valid, <void *> scene, <void *> (base + i * stride), NULL)
 
 
+cdef inline void packet_fixed(float *p) noexcept nogil:
+    """The ray fields of an ``RTCRayHit16`` that Embree never writes."""
+    cdef uint32_t *ints = <uint32_t *> p
+    cdef Py_ssize_t j
+    for j in range(LANES):
+        p[3 * LANES + j] = 0.0  # tnear
+        p[7 * LANES + j] = 0.0  # time
+        ints[9 * LANES + j] = INVALID  # mask: every bit
+        ints[10 * LANES + j] = 0  # id
+        ints[11 * LANES + j] = 0  # flags
+
+
 def trace_slots(uintptr_t fn, uintptr_t valid, uintptr_t scene, float[:, ::1] packet, const float[:, :] o,
                 const float[:, :] d, const float[:] tfar, const int64_t[:] slots, Py_ssize_t s0, Py_ssize_t s1,
                 float[:] t_out, int64_t[:] prim_out, float[:, :] uv_out):
@@ -75,12 +87,7 @@ def trace_slots(uintptr_t fn, uintptr_t valid, uintptr_t scene, float[:, ::1] pa
     cdef bint ordered = slots.shape[0] == 0
     cdef int64_t r
     with nogil:
-        for j in range(LANES):  # the ray fields Embree never writes
-            p[3 * LANES + j] = 0.0  # tnear
-            p[7 * LANES + j] = 0.0  # time
-            ints[9 * LANES + j] = INVALID  # mask: every bit
-            ints[10 * LANES + j] = 0  # id
-            ints[11 * LANES + j] = 0  # flags
+        packet_fixed(p)
         for base in range(s0, s1, 16):  # a packet (LANES rays) at a time; a literal step: a C loop
             for j in range(LANES):
                 if ordered:
@@ -123,18 +130,6 @@ def trace_slots(uintptr_t fn, uintptr_t valid, uintptr_t scene, float[:, ::1] pa
                     prim_out[r] = ints[17 * LANES + j]
                     uv_out[0, r] = p[15 * LANES + j]
                     uv_out[1, r] = p[16 * LANES + j]
-
-
-cdef inline void packet_fixed(float *p) noexcept nogil:
-    """The ray fields of an ``RTCRayHit16`` that Embree never writes."""
-    cdef uint32_t *ints = <uint32_t *> p
-    cdef Py_ssize_t j
-    for j in range(LANES):
-        p[3 * LANES + j] = 0.0  # tnear
-        p[7 * LANES + j] = 0.0  # time
-        ints[9 * LANES + j] = INVALID  # mask: every bit
-        ints[10 * LANES + j] = 0  # id
-        ints[11 * LANES + j] = 0  # flags
 
 
 cdef Py_ssize_t trace_packet(intersect16_t call, void *valid, void *scene, float *p, const float *ox,

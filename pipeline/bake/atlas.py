@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.bake import kernels
 from pipeline.bake.config import BakeConfig
 from pipeline.bake.kernels import raster_kernel
 from pipeline.bake.prepare import LowPoly, chart_stats
@@ -111,10 +110,6 @@ def sample_atlas(cfg: BakeConfig, low: LowPoly, cage: np.ndarray | None, rays: R
             with timer("shading"):
                 grid.store(t0, t1, texel, face, (h[lane], hit[lane], tn[:, lane]), ss)
 
-    with stage("kernels"):
-        # the ray kernel's check (pipeline.bake.kernels) finishes before the tiles, so every
-        # tile traces on the compiled path
-        kernels.wait()
     progress = Progress(cfg.quiet, len(tiles), f"baking {res}x{res}" + (f" ({ss}x{ss} samples)" if ss > 1 else ""))
     try:
         with stage.parallel() as timer, ThreadPoolExecutor(rays.scene.threads) as pool:

@@ -1,10 +1,10 @@
 """The bake: high-poly -> low-poly maps and a packed asset. Orchestrates the stages.
 
-Stages (each timed into ``stats.timings_s``): load, lowpoly, unwrap, tangents (``prepare``),
-bvh (waiting for Embree's build), probes (``distances``), kernels (waiting for the ray kernel's check),
-raster, rays, shading (``atlas``, ``sampling``), hits, padding, export (``export``). Kernels are pure
-functions in ``pipeline.geometry``; backends are ``meshio`` (own OBJ/PLY readers, trimesh),
-``lowpoly`` (pymeshlab), ``unwrap`` (xatlas), ``rays`` (Embree).
+Stages (each timed into ``stats.timings_s``): load, lowpoly, unwrap, tangents (``prepare``), bvh
+(waiting for Embree's build), probes (``distances``), raster, rays, shading (``atlas``,
+``sampling``), hits, padding, export (``export``). Kernels are pure functions in
+``pipeline.geometry``; backends are ``meshio`` (own OBJ/PLY readers, trimesh), ``lowpoly``
+(pymeshlab), ``unwrap`` (xatlas), ``rays`` (Embree).
 
 Each texel's value depends on its own samples only, so tile sizes and thread counts never show
 in the output (tests/test_bake_scale.py).
@@ -21,7 +21,6 @@ from pipeline.bake.config import BakeConfig
 from pipeline.bake.diagnostics import input_warnings, result_warnings
 from pipeline.bake.distances import probe_distances
 from pipeline.bake.export import export
-from pipeline.bake.kernels import load_in_background
 from pipeline.bake.meshio import load_mesh
 from pipeline.bake.prepare import high_normals, load_cage, prepare_low
 from pipeline.bake.rays import RayScene
@@ -54,12 +53,10 @@ def bake(cfg: BakeConfig, log: Callable[[str], None] | None = None) -> dict:
         high = load_mesh(cfg.high, role="high-poly")
     log(f"high-poly {high.path}: {len(high.positions)} vertices, {len(high.faces)} faces")
     # Embree builds the BVH on its own thread (the call releases the GIL: 0.6 s for a million
-    # faces) while the low-poly and the high-poly's normals are prepared; the ray kernel's check
-    # (pipeline/bake/kernels.py, a millisecond) runs on another beside them.
+    # faces) while the low-poly and the high-poly's normals are prepared.
     builder = ThreadPoolExecutor(1, thread_name_prefix="parallax-bvh")
     scene_job = builder.submit(RayScene, high.positions, high.faces)
     builder.shutdown(wait=False)
-    load_in_background()
     low = prepare_low(cfg, high, stage, log)
     warnings = input_warnings(high.positions, low, low.info.get("source", "file"))
     cage = load_cage(cfg, low, stage)

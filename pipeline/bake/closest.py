@@ -29,6 +29,15 @@ MAX_ANGLE = 60.0  # degrees: the fallback's closest point lies at most this far 
 BIG = 64  # at most this many outsized triangles are measured for every query
 
 
+def _outsized(size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Triangle indices split by ``size`` (m,): the outsized ones (above 4 x the 99th percentile,
+    the largest ``BIG`` at most, never all) and the rest, each sorted."""
+    order = np.argsort(-size, kind="stable")
+    limit = 4.0 * float(np.percentile(size, 99)) if len(size) else 0.0
+    n_big = min(BIG, int(np.count_nonzero(size > limit)), max(0, len(size) - 1))
+    return np.sort(order[:n_big]), np.sort(order[n_big:])
+
+
 class ClosestPoints:
     """Closest-point queries against a static triangle mesh.
 
@@ -48,11 +57,7 @@ class ClosestPoints:
         # triangles (radius above 4 x the 99th percentile, at most BIG) are measured for every
         # query instead, so that one huge triangle does not widen every search
         r = np.sqrt(np.einsum("mkj,mkj->mk", tri - centroid[:, None], tri - centroid[:, None]).max(axis=1))
-        order = np.argsort(-r, kind="stable")
-        limit = 4.0 * float(np.percentile(r, 99)) if len(r) else 0.0
-        n_big = min(BIG, int(np.count_nonzero(r > limit)), max(0, len(r) - 1))
-        self.big = np.sort(order[:n_big])
-        self.small = np.sort(order[n_big:])
+        self.big, self.small = _outsized(r)
         self.tri = tri
         self.radius = float(r[self.small].max()) if len(self.small) else 0.0
         self.tree = cKDTree(centroid[self.small], balanced_tree=False, compact_nodes=False)
@@ -135,11 +140,7 @@ class SurfaceNear:
         tri = np.asarray(positions, dtype=np.float64)[np.asarray(faces)]  # (m, 3, 3)
         self.tri, self.lo, self.hi = tri, tri.min(axis=1), tri.max(axis=1)
         extent = (self.hi - self.lo).max(axis=1)
-        order = np.argsort(-extent, kind="stable")
-        limit = 4.0 * float(np.percentile(extent, 99)) if len(extent) else 0.0
-        n_big = min(BIG, int(np.count_nonzero(extent > limit)), max(0, len(extent) - 1))
-        self.big = np.sort(order[:n_big])
-        self.small = np.sort(order[n_big:])
+        self.big, self.small = _outsized(extent)
         span = (self.hi.max(axis=0) - self.lo.min(axis=0)).max() if len(tri) else 1.0
         self.origin = self.lo.min(axis=0) if len(tri) else np.zeros(3)
         self.cell = max(float(extent[self.small].max()) if len(self.small) else 0.0, 1e-9 * span, 1e-300)

@@ -2,14 +2,11 @@
 
 :mod:`pipeline.bake._kernels` holds the ray packet loop and the per-sample shading,
 :mod:`pipeline.geometry._kernels` the raster's sample loop and the padding transform. Loading both
-takes about a millisecond, so nothing waits for them; the ray kernel's check against the ctypes
-path (a one-triangle scene, ``rays.load_kernel``) runs on a background thread started once the
-high-poly is read, beside the low-poly's preparation. Until it is done, callers that do not wait take
-the ctypes path, which gives the same answers to the bit (tests/test_rays.py), so which path ran
-never shows in the output. Where the extensions were not built, the numpy / ctypes / SciPy paths
-are all there is, with the same results (tests/test_shading_kernel.py, tests/test_raster_kernel.py,
-tests/test_padding.py). numba is not on the bake's path: only the cone map and the PNG decoder's
-PAETH rows use it.
+takes about a millisecond, and the ray kernel's check against the ctypes path (a one-triangle scene,
+``rays.load_kernel``) 1.5 ms more, done by the first trace. Where the extensions were not built, the
+numpy / ctypes / SciPy paths are all there is, with the same results (tests/test_shading_kernel.py,
+tests/test_raster_kernel.py, tests/test_padding.py). numba is not on the bake's path: only the cone
+map and the PNG decoder's PAETH rows use it.
 """
 
 from __future__ import annotations
@@ -17,10 +14,6 @@ from __future__ import annotations
 import threading
 from types import ModuleType
 
-LOADING = threading.Event()
-"""Set while the background thread checks the ray kernel: callers do not wait for it meanwhile."""
-
-_started: threading.Thread | None = None
 _modules: dict = {}  # name -> the extension module, False where it was not built
 _lock = threading.Lock()
 _PATHS = {"shading": "pipeline.bake._kernels", "raster": "pipeline.geometry._kernels"}
@@ -55,31 +48,3 @@ def shading_kernel() -> ModuleType | None:
 def raster_kernel() -> ModuleType | None:
     """:mod:`pipeline.geometry._kernels` (``fill_spans``), or None where it was not built."""
     return _module("raster")
-
-
-def _load() -> None:
-    from pipeline.bake import rays
-
-    try:
-        rays.load_kernel()
-        shading_kernel()
-        raster_kernel()
-    except Exception:  # never a traceback from this thread: the first caller that
-        pass  # needs a kernel loads it again in its own thread, where an error is reported as usual
-    finally:
-        LOADING.clear()
-
-
-def wait() -> None:
-    """Wait for the background check to finish (nothing to wait for if it never started)."""
-    if _started is not None:
-        _started.join()
-
-
-def load_in_background() -> None:
-    """Start checking the ray kernel on a daemon thread (once per process)."""
-    global _started
-    if _started is None:
-        LOADING.set()
-        _started = threading.Thread(target=_load, name="parallax-kernels", daemon=True)
-        _started.start()

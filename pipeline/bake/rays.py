@@ -33,7 +33,6 @@ from types import ModuleType
 
 import numpy as np
 
-from pipeline.bake.kernels import LOADING
 from pipeline.errors import UserError
 
 BATCH = 1 << 16  # rays per work item: bounds the packet buffer (1344 B / 16 rays), feeds every thread
@@ -552,7 +551,7 @@ def _self_test_kernel(lib, kernel):
 
 
 def load_kernel() -> ModuleType | None:
-    """Import and check the compiled packet kernel (waits for it); the module, or None where the
+    """Import and check the compiled packet kernel (once per process); the module, or None where the
     extension was not built, the check fails or ``PARALLAX_RAYS=ctypes``."""
     global _kernel
     with _KERNEL_LOCK:
@@ -571,14 +570,12 @@ def load_kernel() -> ModuleType | None:
 
 
 def _compiled_kernel():
-    """The compiled packet kernel once it is ready, else None: then packets are packed by numpy
-    and called one by one through ctypes, with the same answers to the bit. While a background
-    thread loads it (``pipeline.bake.kernels.LOADING``), callers do not wait: they trace the
-    ctypes way meanwhile.
-    """
+    """The checked compiled packet kernel (loaded by the first caller), else None: then packets are
+    packed by numpy and called one by one through ctypes, with the same answers to the bit. No lock
+    once it is known."""
     kernel = _kernel
     if kernel is None:
-        return None if LOADING.is_set() else load_kernel()
+        return load_kernel()
     return kernel or None
 
 
