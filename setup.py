@@ -31,6 +31,7 @@ class IEEEBuildExt(build_ext):
 
 
 KERNELS = [
+    Extension("pipeline.asset._kernels", ["pipeline/asset/_kernels.pyx"]),
     Extension("pipeline.bake._kernels", ["pipeline/bake/_kernels.pyx"]),
     Extension("pipeline.geometry._kernels", ["pipeline/geometry/_kernels.pyx"]),
 ]

@@ -273,3 +273,26 @@ def test_png_encoder_round_trips_every_layout(tmp_path):
         info = image_info(path)
         assert (info.width, info.height, info.channels, info.bits) == (21, 33, channels, bits)
         assert np.array_equal(np.rint(read_image(path) * top).astype(np.int64), q.astype(np.int64))
+
+
+def test_tool_versions_are_those_importlib_metadata_reads(tmp_path, monkeypatch):
+    """The manifest's ``tools`` come from the dist-info folders' names (no importlib.metadata on
+    the export's path): the same versions, the first along sys.path winning as it does there."""
+    from importlib import metadata
+
+    from pipeline.asset import manifest
+
+    got = manifest.tool_versions()
+    for dist in manifest.TOOL_DISTRIBUTIONS:
+        try:
+            want = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            want = None
+        assert got[dist] == want, dist
+    assert got["numpy"] == np.__version__
+    # a distribution earlier on sys.path shadows the installed one (its name escaped: scikit_image)
+    shadow = tmp_path / "scikit_image-99.1.dist-info"
+    shadow.mkdir()
+    (shadow / "METADATA").write_text("Metadata-Version: 2.1\nName: scikit-image\nVersion: 99.1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert manifest.tool_versions()["scikit-image"] == "99.1" == metadata.version("scikit-image")

@@ -13,19 +13,20 @@ import pytest
 from helpers.data import mesh_file
 
 ROOT = Path(__file__).resolve().parents[1]
-EXTENSIONS = ("pipeline.bake._kernels", "pipeline.geometry._kernels")
+EXTENSIONS = ("pipeline.asset._kernels", "pipeline.bake._kernels", "pipeline.geometry._kernels")
 
 BAKE = r"""
 import importlib.abc, json, sys
 
 class Refuse(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path=None, target=None):
-        if name in ("pipeline.bake._kernels", "pipeline.geometry._kernels"):
+        if name in ("pipeline.asset._kernels", "pipeline.bake._kernels", "pipeline.geometry._kernels"):
             raise ImportError(f"{name} is blocked in this test")
         return None
 
 if sys.argv[1] == "blocked":
     sys.meta_path.insert(0, Refuse())
+from pipeline.asset import images
 from pipeline.bake import kernels, rays
 from pipeline.bake.bake import bake
 from pipeline.bake.config import BakeConfig
@@ -33,7 +34,7 @@ from pipeline.geometry import padding
 
 m = bake(BakeConfig(high=sys.argv[2], low=sys.argv[3], out=sys.argv[4], resolution=128, quiet=True))
 used = [bool(rays._kernel), kernels.shading_kernel() is not None, kernels.raster_kernel() is not None,
-        padding._kernels() is not None]
+        padding._kernels() is not None, images._png_kernel() is not None]
 files = {k: e["sha256"] for k, e in m["files"].items()}
 print("RESULT " + json.dumps({"files": files, "numba": "numba" in sys.modules, "used": used}))
 """
@@ -53,8 +54,8 @@ def test_compiled_bake_is_the_numpy_bake_and_imports_no_numba(tmp_path, scaled_c
     high = str(mesh_file("bumpy-cube.obj"))
     compiled = _bake("compiled", high, scaled_cube, tmp_path / "compiled")
     fallback = _bake("blocked", high, scaled_cube, tmp_path / "numpy")
-    assert compiled["used"] == [True, True, True, True]
-    assert fallback["used"] == [False, False, False, False]
+    assert compiled["used"] == [True] * 5
+    assert fallback["used"] == [False] * 5
     assert not compiled["numba"] and not fallback["numba"]
     assert {"normal", "normal_derived", "depth", "height"} <= set(compiled["files"])
     assert compiled["files"] == fallback["files"]  # every map, the GLB: byte for byte

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.asset.files import atomic_write
+from pipeline.asset.files import atomic_open
 from pipeline.asset.glb import CHUNK_BIN, CHUNK_JSON, GLB_MAGIC, GLB_VERSION
 
 GENERATOR = "parallax-bake pipeline/gltf.py"
@@ -48,6 +48,7 @@ def write_glb(
     material: dict[str, Any] | None = None,
     extras: dict[str, Any] | None = None,
     name: str = "mesh",
+    digest: Any = None,
 ) -> str:
     """Write one mesh as a binary glTF 2.0 file (GLB), atomically and byte-deterministically.
 
@@ -77,6 +78,9 @@ def write_glb(
         JSON-serialisable metadata stored as ``asset.extras``.
     name : str
         Name of the mesh, its node and (by default) its material.
+    digest : hashlib hash object, optional
+        Updated with the file's bytes as they are written (the manifest's sha256 without reading
+        the file back).
 
     Returns
     -------
@@ -90,7 +94,7 @@ def write_glb(
     for image_name in image_names:
         _image_mime(images[image_name], image_name)
 
-    blob = bytearray()
+    blob = _Chunks()
     buffer_views, accessors, attributes = [], [], {}
 
     def add_view(data, target=None):
@@ -138,8 +142,7 @@ def write_glb(
         doc["asset"]["extras"] = extras
     if image_names:
         doc["images"] = [
-            {"bufferView": add_view(bytes(images[n])), "mimeType": _image_mime(images[n], n), "name": n}
-            for n in image_names
+            {"bufferView": add_view(images[n]), "mimeType": _image_mime(images[n], n), "name": n} for n in image_names
         ]
         doc["samplers"] = [{"magFilter": LINEAR, "minFilter": LINEAR_MIPMAP_LINEAR, "wrapS": REPEAT, "wrapT": REPEAT}]
         doc["textures"] = [{"name": n, "sampler": 0, "source": i} for i, n in enumerate(image_names)]
@@ -162,17 +165,41 @@ def write_glb(
     json_bytes = text.encode("utf-8")
     json_bytes += b" " * (-len(json_bytes) % 4)
     total = 12 + 8 + len(json_bytes) + 8 + len(blob)
-    data = b"".join(
-        [
-            struct.pack("<III", GLB_MAGIC, GLB_VERSION, total),
-            struct.pack("<II", len(json_bytes), CHUNK_JSON),
-            json_bytes,
-            struct.pack("<II", len(blob), CHUNK_BIN),
-            bytes(blob),
-        ]
-    )
-    atomic_write(path, data)
+    parts = [
+        struct.pack("<III", GLB_MAGIC, GLB_VERSION, total),
+        struct.pack("<II", len(json_bytes), CHUNK_JSON),
+        json_bytes,
+        struct.pack("<II", len(blob), CHUNK_BIN),
+        *blob.parts(),
+    ]
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with atomic_open(path) as f:
+        for part in parts:
+            f.write(part)
+            if digest is not None:
+                digest.update(part)
     return str(path)
+
+
+class _Chunks:
+    """The binary chunk as a list of byte strings: embedded images (megabytes at 2048²) are written
+    from the caller's buffer, never copied into one bytearray."""
+
+    def __init__(self) -> None:
+        self._parts: list = []
+        self._size = 0
+
+    def __len__(self) -> int:
+        return self._size
+
+    def extend(self, data) -> None:
+        data = memoryview(data).cast("B")
+        if len(data):
+            self._parts.append(data)
+            self._size += len(data)
+
+    def parts(self) -> list:
+        return self._parts
 
 
 def _json_default(value):

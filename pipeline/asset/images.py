@@ -308,15 +308,13 @@ def write_png(path: str | os.PathLike, pixels: np.ndarray, bits: int = 16) -> st
 
 
 def write_exr(path: str | os.PathLike, pixels: np.ndarray) -> str:
-    """Write float32 pixels ``(H, W[, C])`` as a lossless (zip) float EXR, atomically."""
-    oiio = _oiio()
-    # a fixed DateTime: OpenEXR output stamps the current time otherwise (bakes must be byte-identical)
-    return _write(
-        path,
-        np.asarray(pixels, dtype=np.float32),
-        oiio.FLOAT,
-        attrs=(("compression", "zip"), ("DateTime", "2000:01:01 00:00:00")),
-    )
+    """Write float32 pixels ``(H, W[, C])``, C in 1..4 (row 0 = top), as a lossless (zip) float EXR,
+    atomically, with our encoder (:func:`pipeline.asset.exr_write.write_exr_zip`: no time stamp,
+    so identical pixels give identical bytes); returns the path."""
+    from pipeline.asset.exr_write import write_exr_zip
+
+    write_exr_zip(path, pixels)
+    return os.fspath(path)
 
 
 _PNG_COLOR_TYPE = {1: 0, 2: 4, 3: 2, 4: 6}  # channels -> grey, grey + alpha, RGB, RGBA
@@ -329,6 +327,24 @@ def _compressor():
     except ImportError:
         return zlib.compressobj(1, zlib.DEFLATED, 15, 8, zlib.Z_FILTERED)
     return isal_zlib.compressobj(1)
+
+
+def _png_kernel():
+    """The compiled UP filter (pipeline/asset/_kernels.pyx), or None where it was not built."""
+    try:
+        from pipeline.asset import _kernels
+    except ImportError:
+        return None
+    return _kernels
+
+
+def _crc32():
+    """``crc32(data, value)``: ISA-L's when installed (15 x faster than zlib's here), else zlib's."""
+    try:
+        from isal import isal_zlib
+    except ImportError:
+        return zlib.crc32
+    return isal_zlib.crc32
 
 
 def png_deflate() -> str:
@@ -346,13 +362,14 @@ def write_png_rows(
     width: int,
     channels: int,
     bits: int,
-    rows: Callable[[int, int], np.ndarray],
+    rows: Callable[[int, int], np.ndarray | tuple[np.ndarray, np.ndarray]],
     chunk_rows: int = 256,
 ) -> tuple[str, int]:
     """Write an 8- or 16-bit PNG from already-quantized rows, streaming, atomically.
 
     The encoder is ours (numpy + deflate), not OpenImageIO's: the UP row filter (each byte minus
-    the byte above: on baked maps 7 % smaller than SUB, as fast) and the fastest deflate level,
+    the byte above: on baked maps 7 % smaller than SUB, as fast; 16-bit rows through the compiled
+    kernel of pipeline/asset/_kernels.pyx where it is built) and the fastest deflate level,
     from ISA-L when the ``isal`` package is installed (5-6x faster than zlib and 4 % smaller),
     else zlib level 1 with the Z_FILTERED strategy. Deflate and sha256 release the GIL, so maps
     written from several threads compress in parallel. No colour chunks (sRGB, gAMA) are written:
@@ -365,7 +382,9 @@ def write_png_rows(
         Image size; 1 = grey, 2 = grey + alpha, 3 = RGB, 4 = RGBA.
     bits : {8, 16}
     rows : callable ``rows(r0, r1) -> (r1 - r0, width[, channels])`` uint8 / uint16
-        Rows ``r0 <= r < r1`` (row 0 = top of the image), already quantized to ``bits``.
+        Rows ``r0 <= r < r1`` (row 0 = top of the image), already quantized to ``bits``; or a
+        tuple of two such arrays whose channels follow each other (a normal map and its depth as
+        RGBA: interleaved by the compiled filter, with no concatenated copy).
     chunk_rows : int
         Rows asked for and compressed at a time (bounds memory).
 
@@ -380,7 +399,9 @@ def write_png_rows(
     if bits not in (8, 16) or channels not in _PNG_COLOR_TYPE:
         raise UserError(f"cannot write a {channels}-channel {bits}-bit PNG", path)
     dtype = np.dtype(">u2") if bits == 16 else np.dtype(np.uint8)
-    bpp = channels * dtype.itemsize  # bytes per pixel: the SUB filter's stride
+    row_bytes = width * channels * dtype.itemsize
+    kernel = _png_kernel() if bits == 16 else None
+    crc32 = _crc32()
     digest = hashlib.sha256()
     size = 0
 
@@ -389,7 +410,7 @@ def write_png_rows(
         def chunk(kind, data):
             nonlocal size
             head = struct.pack(">I", len(data)) + kind
-            crc = struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)) & 0xFFFFFFFF)
+            crc = struct.pack(">I", crc32(data, crc32(kind)) & 0xFFFFFFFF)
             for part in (head, data, crc):
                 f.write(part)
                 digest.update(part)
@@ -401,19 +422,31 @@ def write_png_rows(
         size += len(sig)
         chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, bits, _PNG_COLOR_TYPE[channels], 0, 0, 0))
         comp = _compressor()
-        above = np.zeros(width * bpp, dtype=np.uint8)  # the row above row 0 is zeros
+        # the row above row 0 is zeros: raw bytes (numpy path) or native samples (the kernel's)
+        above = np.zeros(width * channels, dtype=np.uint16) if kernel else np.zeros(row_bytes, dtype=np.uint8)
+        lines = np.empty((min(chunk_rows, height), 1 + row_bytes), dtype=np.uint8)
         for r0 in range(0, height, chunk_rows):
             r1 = min(height, r0 + chunk_rows)
-            block = np.asarray(rows(r0, r1))
-            if block.shape[:2] != (r1 - r0, width) or block.size != (r1 - r0) * width * channels:
-                raise ValueError(f"rows({r0}, {r1}) gave shape {block.shape}")
-            raw = block.astype(dtype, copy=False).reshape(r1 - r0, width * channels).view(np.uint8)
-            lines = np.empty((r1 - r0, 1 + width * bpp), dtype=np.uint8)
-            lines[:, 0] = 2  # filter type UP: each byte minus the byte above it
-            np.subtract(raw[0], above, out=lines[0, 1:])
-            np.subtract(raw[1:], raw[:-1], out=lines[1:, 1:])
-            above = raw[-1].copy()
-            data = comp.compress(lines)
+            parts = rows(r0, r1)
+            parts = [np.asarray(p) for p in (parts if isinstance(parts, tuple) else (parts,))]
+            counts = [1 if p.ndim == 2 else int(np.prod(p.shape[2:])) for p in parts]
+            if len(parts) > 2 or sum(counts) != channels or any(p.shape[:2] != (r1 - r0, width) for p in parts):
+                raise ValueError(f"rows({r0}, {r1}) gave shapes {[p.shape for p in parts]}")
+            out = lines[: r1 - r0]
+            if kernel:
+                flat = [np.ascontiguousarray(p, dtype=np.uint16).reshape(r1 - r0, -1) for p in parts]
+                second = flat[1] if len(flat) == 2 else np.empty((r1 - r0, 0), dtype=np.uint16)
+                kernel.up_filter16(flat[0], counts[0], second, second.shape[1] // width, above, out)
+            else:
+                block = (
+                    parts[0] if len(parts) == 1 else np.concatenate([p.reshape(r1 - r0, width, -1) for p in parts], 2)
+                )
+                raw = block.astype(dtype, copy=False).reshape(r1 - r0, width * channels).view(np.uint8)
+                out[:, 0] = 2  # filter type UP: each byte minus the byte above it
+                np.subtract(raw[0], above, out=out[0, 1:])
+                np.subtract(raw[1:], raw[:-1], out=out[1:, 1:])
+                above = raw[-1].copy()
+            data = comp.compress(out)
             if data:
                 chunk(b"IDAT", data)
         chunk(b"IDAT", comp.flush())

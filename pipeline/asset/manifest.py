@@ -10,6 +10,8 @@ from __future__ import annotations
 import json
 import os
 import platform
+import re
+import sys
 
 from pipeline.asset.files import atomic_write
 from pipeline.errors import UserError
@@ -17,19 +19,64 @@ from pipeline.errors import UserError
 MANIFEST_NAME = "asset.json"
 
 
-def tool_versions() -> dict[str, str | None]:
-    """Versions of this tool and the libraries that shape its output."""
-    from importlib import metadata
+TOOL_DISTRIBUTIONS = (
+    "numpy",
+    "scipy",
+    "trimesh",
+    "embreex",
+    "xatlas",
+    "pymeshlab",
+    "openimageio",
+    "scikit-image",
+    "isal",
+)
 
+
+def tool_versions() -> dict[str, str | None]:
+    """Versions of this tool and the libraries that shape its output (:data:`TOOL_DISTRIBUTIONS`).
+
+    Read from the names of the installed ``NAME-VERSION.dist-info`` folders, the first along
+    ``sys.path`` as ``importlib.metadata`` finds them; ``importlib.metadata`` itself (its import
+    and one e-mail header parse per distribution: 0.03-0.05 s of Python, the GIL held while the
+    export's maps compress) only for a distribution installed otherwise (an ``.egg-info``).
+    """
     from pipeline import __version__
 
     out: dict[str, str | None] = {"parallax": __version__, "python": platform.python_version()}
-    for dist in ("numpy", "scipy", "trimesh", "embreex", "xatlas", "pymeshlab", "openimageio", "scikit-image", "isal"):
-        try:
-            out[dist] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            out[dist] = None
+    found = _dist_info_versions()
+    for dist in TOOL_DISTRIBUTIONS:
+        version = found.get(_normalized(dist))
+        if version is None:
+            from importlib import metadata
+
+            try:
+                version = metadata.version(dist)
+            except metadata.PackageNotFoundError:
+                version = None
+        out[dist] = version
     return out
+
+
+def _normalized(name: str) -> str:
+    # the wheel spec's escaping of a distribution's name in file names (PEP 427 / PEP 503)
+    return re.sub(r"[-_.]+", "_", name).lower()
+
+
+def _dist_info_versions() -> dict[str, str]:
+    """Normalised distribution name -> version, from ``*.dist-info`` folder names on sys.path."""
+    found: dict[str, str] = {}
+    for entry in sys.path:
+        try:
+            names = os.listdir(entry or ".")
+        except OSError:
+            continue
+        for name in names:
+            if not name.endswith(".dist-info"):
+                continue
+            dist, sep, version = name[: -len(".dist-info")].partition("-")
+            if sep and version:
+                found.setdefault(_normalized(dist), version)
+    return found
 
 
 def dumps(manifest: dict) -> str:

@@ -4,6 +4,7 @@ Everything is written into a temporary folder beside the output and renamed into
 end, so a failed bake leaves nothing half-written and an existing asset is replaced whole.
 """
 
+import hashlib
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -24,9 +25,10 @@ from pipeline.conventions import MAP_FILES, SCHEMA, SCHEMA_VERSION, conventions
 def write_maps(folder: str, images: dict, res: int) -> dict:
     """Write the seven map files into ``folder``, in parallel; their ``files`` manifest entries.
 
-    PNGs go through our streaming encoder (zlib releases the GIL, so files compress side by side
-    on every core), the EXR through OpenImageIO. Packed and 8-bit maps are assembled row block by
-    row block as they are written.
+    PNGs go through our streaming encoder, the EXR through ours (pipeline/asset/exr_write.py);
+    deflate, the compiled row filter and sha256 release the GIL, so files compress side by side
+    on every core. Packed and 8-bit maps are assembled row block by row block as they are written
+    (the packed RGBA by the compiled filter, from the normal and the depth, with no copy).
 
     Parameters
     ----------
@@ -71,7 +73,7 @@ def write_maps(folder: str, images: dict, res: int) -> dict:
 
     jobs = [
         exr,
-        lambda: png("normal_depth", 4, 16, lambda a, b: np.concatenate([normal[a:b], depth[a:b, :, None]], axis=2)),
+        lambda: png("normal_depth", 4, 16, lambda a, b: (normal[a:b], depth[a:b])),
         lambda: png("normal", 3, 16, lambda a, b: normal[a:b]),
         lambda: png("normal_derived", 3, 16, lambda a, b: images["normal_derived"][a:b]),
         lambda: png("depth", 1, 16, lambda a, b: depth[a:b]),
@@ -176,7 +178,7 @@ def export(
         The manifest, plus ``_dir``: the absolute output folder.
     """
     t_export = time.perf_counter()
-    from pipeline.asset.gltf import write_glb
+    from pipeline.asset.gltf_write import write_glb
     from pipeline.asset.manifest import tool_versions, write_manifest
 
     name = cfg.name or os.path.splitext(os.path.basename(cfg.high))[0]
@@ -198,6 +200,7 @@ def export(
         with open(os.path.join(tmp, MAP_FILES["normal_depth"]), "rb") as f:
             normal_depth_png = f.read()  # embedded as written: no second encode
         path = os.path.join(tmp, glb_name)
+        glb_digest = hashlib.sha256()
         write_glb(
             path,
             low.positions,
@@ -208,10 +211,11 @@ def export(
             images={"normal_depth": normal_depth_png},
             material=_material(name, cfg, baked),
             name=name,
+            digest=glb_digest,
         )
         files["mesh"] = {
             "path": glb_name,
-            "sha256": file_sha256(path),
+            "sha256": glb_digest.hexdigest(),
             "bytes": os.path.getsize(path),
             "format": "glb",
             "vertices": int(len(low.positions)),
