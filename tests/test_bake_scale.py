@@ -296,3 +296,36 @@ def test_tool_versions_are_those_importlib_metadata_reads(tmp_path, monkeypatch)
     (shadow / "METADATA").write_text("Metadata-Version: 2.1\nName: scikit-image\nVersion: 99.1\n")
     monkeypatch.syspath_prepend(str(tmp_path))
     assert manifest.tool_versions()["scikit-image"] == "99.1" == metadata.version("scikit-image")
+
+
+def test_bake_turns_numpys_huge_pages_off_and_back(tmp_path, monkeypatch):
+    """numpy's madvise(MADV_HUGEPAGE) is off while a bake runs (first touches of huge pages cost
+    the bake's largest stages as much again on a VM: docs/PERFORMANCE.md), whatever nests, and
+    the caller's setting is back afterwards."""
+    import importlib
+
+    bake_module = importlib.import_module("pipeline.bake.bake")  # the module, not the function
+    switch = np._core.multiarray._set_madvise_hugepage
+
+    def current():
+        value = switch(True)
+        switch(value)
+        return value
+
+    seen = []
+    real = bake_module._bake
+    monkeypatch.setattr(bake_module, "_bake", lambda cfg, log=None: seen.append(current()) or real(cfg, log))
+    before = switch(True)
+    try:
+        with bake_module.small_pages():
+            assert current() is False
+            with bake_module.small_pages():  # a second bake on another thread
+                assert current() is False
+            assert current() is False  # the inner one leaving restores nothing yet
+        assert current() is True
+        m = bake_module.bake(
+            BakeConfig(high=str(mesh_file("bumpy-cube.obj")), out=str(tmp_path / "a"), resolution=64, quiet=True)
+        )
+        assert seen == [False] and current() is True and m["stats"]["coverage"] > 0
+    finally:
+        switch(before)

@@ -66,7 +66,7 @@ def write_glb(
         (T.x, T.y, T.z, w): T unit (normalised like normals), w +-1. Needs normals.
     faces : (m, 3) int
         Triangles, counter-clockwise; stored as uint32.
-    images : dict[str, bytes], optional
+    images : dict[str, bytes-like], optional
         Image name -> PNG (or JPEG) bytes, embedded in the binary chunk with one texture each,
         sorted by name, all using one linear / repeat sampler.
     material : dict, optional

@@ -5,6 +5,7 @@ end, so a failed bake leaves nothing half-written and an existing asset is repla
 """
 
 import hashlib
+import mmap
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -197,22 +198,24 @@ def export(
             "depth_of_zero_height": baked.depth_zero,
         }
         glb_name = f"{name}.glb"
-        with open(os.path.join(tmp, MAP_FILES["normal_depth"]), "rb") as f:
-            normal_depth_png = f.read()  # embedded as written: no second encode
         path = os.path.join(tmp, glb_name)
         glb_digest = hashlib.sha256()
-        write_glb(
-            path,
-            low.positions,
-            low.normals,
-            low.uvs,
-            low.tangents,
-            low.faces,
-            images={"normal_depth": normal_depth_png},
-            material=_material(name, cfg, baked),
-            name=name,
-            digest=glb_digest,
-        )
+        # the packed PNG embedded as written (no second encode), mapped rather than read: a copy
+        # in fresh memory costs page faults (0.3 s of system time for 38 MB at 4096² on a VM)
+        with open(os.path.join(tmp, MAP_FILES["normal_depth"]), "rb") as f:
+            with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as normal_depth_png:
+                write_glb(
+                    path,
+                    low.positions,
+                    low.normals,
+                    low.uvs,
+                    low.tangents,
+                    low.faces,
+                    images={"normal_depth": normal_depth_png},
+                    material=_material(name, cfg, baked),
+                    name=name,
+                    digest=glb_digest,
+                )
         files["mesh"] = {
             "path": glb_name,
             "sha256": glb_digest.hexdigest(),
