@@ -10,14 +10,15 @@ For each size the demo (``sample_assets/``: the analytic brick wall onto a plane
 is baked without a cone map; that wall time is "the rest of the bake", and its ``depth.png`` (read back
 as the bake's cone stage reads it, ``uint16 / 65535``) is the cone map's input, baked with
 ``tile=False`` as the bake does. ``--depth PATH`` (repeatable) times other depth maps too (first
-channel, resized to each size, both tile modes). One warm-up bake first (numba loads its cached
-machine code; the first call after a source change compiles, about 2-3 s: see the JSON's
-``first_call_s``). ``--old`` also runs the previous numpy branch-and-bound kernel, loaded from the
-commit that last had it (``git show``), and checks the new maps equal the old ones bit for bit; it
-needs about 6 s at 1024² and 35 s at 2048², so it is off by default and skipped above
-``--old-max``. The table gives the best wall time of ``--repeat`` runs with the 1-minute load average
-(a shared machine: compare numbers taken together). Results go to ``bench/results/cone.json``
-(gitignored).
+channel, resized to each size, both tile modes). The kernel column names the kernel that ran
+(``cython``: the extension ``pipeline.geometry._cone``; ``numba``: the fallback where it is not built).
+One warm-up bake first (numba loads its cached machine code; the first call after a source change
+compiles, about 2-3 s: see the JSON's ``first_call_s``). ``--old`` also runs the previous numpy
+branch-and-bound kernel, loaded from the commit that last had it (``git show``), and checks the new maps
+equal the old ones bit for bit; it needs about 6 s at 1024² and 35 s at 2048², so it is off by default
+and skipped above ``--old-max``. The table gives the best wall time of ``--repeat`` runs with the
+1-minute load average (a shared machine: compare numbers taken together). Results go to
+``bench/results/cone.json`` (gitignored).
 """
 
 import argparse
@@ -114,10 +115,12 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if str(REPO) not in sys.path:
         sys.path.insert(0, str(REPO))
-    from pipeline.geometry.cone import relaxed_cone_map
+    from pipeline.geometry.cone import _kernel, relaxed_cone_map
 
+    # the kernel cone.py runs: the Cython extension, or the numba fallback where it is not built
+    kernel_name = "cython" if _kernel().__module__ == "pipeline.geometry._cone" else "numba"
     t0 = time.perf_counter()
-    relaxed_cone_map(np.zeros((8, 8), np.float32))  # numba: load (or compile) the kernel
+    relaxed_cone_map(np.zeros((8, 8), np.float32))  # load (numba: or compile) the kernel
     first_call = time.perf_counter() - t0
     old = old_kernel() if args.old else None
     if args.old and old is None:
@@ -161,13 +164,13 @@ def main(argv=None):
     with tempfile.TemporaryDirectory(prefix="bench-cone-") as folder:
         for size in args.sizes:
             rest, depth = demo_bake(size, folder)
-            cone = record("demo", size, False, "numba", relaxed_cone_map, depth, round(rest, 3))
+            cone = record("demo", size, False, kernel_name, relaxed_cone_map, depth, round(rest, 3))
             if old is not None and size <= args.old_max:
                 record("demo", size, False, "numpy", old.relaxed_cone_map, depth, round(rest, 3), cone)
             for path in args.depth:
                 depth = file_depth(path, size)
                 for tile in (True, False):
-                    cone = record(Path(path).stem[:10], size, tile, "numba", relaxed_cone_map, depth, None)
+                    cone = record(Path(path).stem[:10], size, tile, kernel_name, relaxed_cone_map, depth, None)
                     if old is not None and size <= args.old_max:
                         record(Path(path).stem[:10], size, tile, "numpy", old.relaxed_cone_map, depth, None, cone)
     out = Path(args.out)

@@ -167,6 +167,7 @@ def test_quiet_bake_prints_nothing_and_times_every_stage(tmp_path, capsys, scale
                 "--tile",
                 "16",
                 "--quiet",
+                "--cone",
             ]
         )
         == 0
@@ -175,7 +176,8 @@ def test_quiet_bake_prints_nothing_and_times_every_stage(tmp_path, capsys, scale
     assert captured.out == "" and captured.err == ""
     m = __import__("json").load(open(out / "asset.json"))
     timings = m["stats"]["timings_s"]
-    assert set(timings) >= {"load", "unwrap", "tangents", "raster", "rays", "shading", "padding", "export"}
+    # the cone map is its own stage, not also part of the export's (the sum is at most the wall)
+    assert set(timings) >= {"load", "unwrap", "tangents", "raster", "rays", "shading", "padding", "export", "cone"}
     assert all(v >= 0 for v in timings.values())
     assert sum(timings.values()) <= m["stats"]["total_s"] + 1e-3
 
@@ -298,12 +300,13 @@ def test_tool_versions_are_those_importlib_metadata_reads(tmp_path, monkeypatch)
     assert manifest.tool_versions()["scikit-image"] == "99.1" == metadata.version("scikit-image")
 
 
-def test_bake_turns_numpys_huge_pages_off_and_back(tmp_path, monkeypatch):
-    """numpy's madvise(MADV_HUGEPAGE) is off while a bake runs (first touches of huge pages cost
-    the bake's largest stages as much again on a VM: docs/PERFORMANCE.md), whatever nests, and
-    the caller's setting is back afterwards."""
+def test_bake_memory_settings_are_switched_and_restored(tmp_path, monkeypatch):
+    """During a bake numpy's madvise(MADV_HUGEPAGE) is off and glibc keeps freed memory (first
+    touches of fresh memory cost the 4096² bake as much again on a VM: docs/PERFORMANCE.md),
+    whatever nests; the caller's settings are back afterwards."""
     import importlib
 
+    memory = importlib.import_module("pipeline.bake.memory")
     bake_module = importlib.import_module("pipeline.bake.bake")  # the module, not the function
     switch = np._core.multiarray._set_madvise_hugepage
 
@@ -312,20 +315,41 @@ def test_bake_turns_numpys_huge_pages_off_and_back(tmp_path, monkeypatch):
         switch(value)
         return value
 
+    import platform
+
+    if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
+        assert memory._glibc() is not None  # the real switch is found where it exists
+    calls = []
+
+    class FakeLibc:  # records mallopt calls (the real one is process-wide and unreadable)
+        def mallopt(self, param, value):
+            calls.append((param, value))
+            return 1
+
+        def malloc_trim(self, pad):
+            calls.append(("trim", pad))
+            return 1
+
+    monkeypatch.setattr(memory, "_glibc", lambda: FakeLibc())
     seen = []
     real = bake_module._bake
-    monkeypatch.setattr(bake_module, "_bake", lambda cfg, log=None: seen.append(current()) or real(cfg, log))
+    monkeypatch.setattr(
+        bake_module, "_bake", lambda cfg, log=None: seen.append((current(), len(calls))) or real(cfg, log)
+    )
     before = switch(True)
     try:
-        with bake_module.small_pages():
-            assert current() is False
-            with bake_module.small_pages():  # a second bake on another thread
+        with memory.bake_memory():
+            assert current() is False and calls == list(memory.KEEP.items())
+            with memory.bake_memory():  # a second bake on another thread
                 assert current() is False
-            assert current() is False  # the inner one leaving restores nothing yet
+            assert current() is False and len(calls) == 3  # the inner one leaving restores nothing yet
         assert current() is True
+        assert calls[3:] == [*memory.GLIBC_DEFAULTS.items(), ("trim", 0)]
+        calls.clear()
         m = bake_module.bake(
             BakeConfig(high=str(mesh_file("bumpy-cube.obj")), out=str(tmp_path / "a"), resolution=64, quiet=True)
         )
-        assert seen == [False] and current() is True and m["stats"]["coverage"] > 0
+        assert seen == [(False, 3)] and current() is True and len(calls) == 7 and m["stats"]["coverage"] > 0
     finally:
         switch(before)
+    assert memory.KEEP[memory.M_MMAP_MAX] == 0  # no block is mapped afresh during a bake

@@ -13,7 +13,12 @@ import pytest
 from helpers.data import mesh_file
 
 ROOT = Path(__file__).resolve().parents[1]
-EXTENSIONS = ("pipeline.asset._kernels", "pipeline.bake._kernels", "pipeline.geometry._kernels")
+EXTENSIONS = (
+    "pipeline.asset._kernels",
+    "pipeline.bake._kernels",
+    "pipeline.geometry._kernels",
+    "pipeline.geometry._cone",
+)
 
 BAKE = r"""
 import importlib.abc, json, sys

@@ -10,7 +10,7 @@ import os
 
 import numpy as np
 
-from pipeline.asset.images import read_image, write_png
+from pipeline.asset.images import read_image, write_png_rows
 from pipeline.geometry.cone import decode_cone, encode_cone
 
 
@@ -27,9 +27,14 @@ def write_cone_png(path: str | os.PathLike, cone: np.ndarray) -> str:
     Returns
     -------
     path
-        What :func:`pipeline.asset.images.write_png` returns (the path written).
+        The path written (through :func:`pipeline.asset.images.write_png_rows`, the bake's own
+        encoder: no OpenImageIO on the cone stage's path).
     """
-    return write_png(path, encode_cone(cone), bits=16)
+    # encode_cone's values are k / 65535 for integers k: rint gives k back exactly
+    q = np.rint(encode_cone(cone) * 65535.0).astype(np.uint16)
+    h, w = q.shape
+    write_png_rows(path, h, w, 1, 16, lambda r0, r1: q[r0:r1])
+    return os.fspath(path)
 
 
 def read_cone_png(path: str | os.PathLike) -> np.ndarray:

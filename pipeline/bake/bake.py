@@ -10,11 +10,9 @@ Each texel's value depends on its own samples only, so tile sizes and thread cou
 in the output (tests/test_bake_scale.py).
 """
 
-import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager
 
 import numpy as np
 
@@ -23,42 +21,11 @@ from pipeline.bake.config import BakeConfig
 from pipeline.bake.diagnostics import input_warnings, result_warnings
 from pipeline.bake.distances import probe_distances
 from pipeline.bake.export import export
+from pipeline.bake.memory import bake_memory
 from pipeline.bake.meshio import load_mesh
 from pipeline.bake.prepare import high_normals, load_cage, prepare_low
 from pipeline.bake.rays import RayScene
 from pipeline.bake.timing import Stages
-
-_pages_lock = threading.Lock()
-_pages_users = 0
-_pages_before = True
-
-
-@contextmanager
-def small_pages() -> Iterator[None]:
-    """numpy's transparent huge pages off while the block runs (restored after the last of
-    concurrent bakes).
-
-    numpy asks the kernel for 2 MiB pages on every array of 4 MiB or more
-    (``madvise(MADV_HUGEPAGE)``). On the virtual machines measured the first touch of such pages
-    costs system time that swings from nothing to more than the work itself: the same 4096²
-    sphere bake took 3.5-4.1 s with them off, 7.5-8.4 s with them on, the extra time all in the
-    stages that allocate full-size maps (shading 0.6 -> 1.6 s, hits 0.3 -> 1.4 s; 50 % system
-    time; docs/PERFORMANCE.md). A bake streams through its arrays about once, so it gains nothing
-    from fewer TLB misses to pay that back.
-    """
-    global _pages_users, _pages_before
-    switch = getattr(getattr(np, "_core", np.core).multiarray, "_set_madvise_hugepage", None)
-    with _pages_lock:
-        if switch is not None and _pages_users == 0:
-            _pages_before = switch(False)
-        _pages_users += 1
-    try:
-        yield
-    finally:
-        with _pages_lock:
-            _pages_users -= 1
-            if switch is not None and _pages_users == 0:
-                switch(_pages_before)
 
 
 def bake(cfg: BakeConfig, log: Callable[[str], None] | None = None) -> dict:
@@ -67,7 +34,8 @@ def bake(cfg: BakeConfig, log: Callable[[str], None] | None = None) -> dict:
     Everything is written into a temporary folder beside ``cfg.out`` and renamed into place at
     the end, so a failed bake leaves nothing half-written. Full-size state is about 16 bytes per
     texel (1.1 GB at 8192²); the atlas is sampled in tiles and post-processed in row bands.
-    numpy's huge pages are off meanwhile (:func:`small_pages`).
+    The process's memory settings are the bake's meanwhile
+    (:func:`pipeline.bake.memory.bake_memory`).
 
     Parameters
     ----------
@@ -80,7 +48,7 @@ def bake(cfg: BakeConfig, log: Callable[[str], None] | None = None) -> dict:
     dict
         The manifest written to ``asset.json``, plus ``_dir``: the absolute output folder.
     """
-    with small_pages():
+    with bake_memory():
         return _bake(cfg, log)
 
 

@@ -168,8 +168,8 @@ def export(
     stats : dict
         Manifest ``stats`` so far (timings are added here).
     stage : Stages
-        Stage times; ``export`` (everything but writing the manifest and the final rename) is
-        added here.
+        Stage times; ``export`` (everything but the cone map, stage ``cone``, writing the
+        manifest and the final rename) is added here.
     t_start : float
         ``time.perf_counter()`` at the start of the bake, for ``stats.total_s``.
 
@@ -255,7 +255,8 @@ def export(
             "tools": tool_versions(),
         }
         # timings last: everything but writing the manifest and the final rename is counted
-        stage.timings["export"] = time.perf_counter() - t_export
+        # the cone map is a stage of its own (write_cone timed it): not counted twice
+        stage.timings["export"] = time.perf_counter() - t_export - stage.timings.get("cone", 0.0)
         stats["timings_s"] = {k: round(v, 4) for k, v in stage.timings.items()}
         stats["total_s"] = round(time.perf_counter() - t_start, 4)
         write_manifest(tmp, manifest)

@@ -6,7 +6,8 @@ takes about a millisecond, and the ray kernel's check against the ctypes path (a
 ``rays.load_kernel``) 1.5 ms more, done by the first trace. Where the extensions were not built, the
 numpy / ctypes / SciPy paths are all there is, with the same results (tests/test_shading_kernel.py,
 tests/test_raster_kernel.py, tests/test_padding.py). numba is not on the bake's path: only the cone
-map and the PNG decoder's PAETH rows use it.
+map's fallback kernel (where ``pipeline.geometry._cone`` is not built) and the PNG decoder's PAETH
+rows use it.
 """
 
 from __future__ import annotations

@@ -18,7 +18,8 @@ Encoding (``cone.png``, written by :mod:`pipeline.asset.cone_png`): ``e = sqrt(r
 16-bit grid, rounded down, so the decoded ``e * e`` is never wider than the baked cone.
 
 The kernel (a branch-and-bound search per texel over a pyramid of the shallowest descending side
-per direction, one walk for each 4 texels of a row, compiled with numba, rows spread over threads),
+per direction, one walk for each 4 texels of a row, compiled with Cython (``_cone.pyx``; the numba
+``cone_kernel.py`` where the extension is not built), rows spread over threads),
 its proof of exactness, the shader loop and measurements are in ``docs/CONE.md``.
 """
 
@@ -135,11 +136,19 @@ def _distance_tables(h, w):
 
 
 def _kernel():
-    """The compiled band kernel, imported here so that importing this module stays cheap."""
+    """The compiled band kernel: the Cython extension ``pipeline.geometry._cone`` (built at install),
+    else the numba kernel ``cone_kernel`` it was ported from (the same ratios to the bit). Imported
+    here so that importing this module stays cheap, and numba only where the extension is not built."""
+    try:
+        from pipeline.geometry._cone import band
+    except ImportError:
+        pass
+    else:
+        return band
     try:
         from pipeline.geometry.cone_kernel import band
     except ImportError as exc:  # numba is a declared dependency; the hint is for a broken environment
-        raise ImportError(f"the cone map bake needs numba (pip install numba): {exc}") from exc
+        raise ImportError(f"the cone map bake needs numba (pip install numba) or the built extension: {exc}") from exc
     return band
 
 
