@@ -167,6 +167,16 @@ cdef inline int64_t _pack(int64_t level, int64_t i, int64_t j, int64_t kr, int64
     return (((((level << 2) | (kr + 1)) << 2) | (kc + 1)) << 52) | (i << 26) | j
 
 
+cdef inline void _release(void *a, void *b, void *c, void *d, void *e, void *f) noexcept nogil:
+    """Free the band's six work buffers (any may be NULL)."""
+    free(a)
+    free(b)
+    free(c)
+    free(d)
+    free(e)
+    free(f)
+
+
 def band(const float[:, ::1] depth, const uint8_t[:, ::1] sides, const float[::1] pyramid,
          const int64_t[::1] offsets, const int64_t[::1] rows, const int64_t[::1] cols, bint tile,
          double max_ratio, double slack, int64_t r_start, int64_t r_stop, const double[::1] c_across,
@@ -204,12 +214,7 @@ def band(const float[:, ::1] depth, const uint8_t[:, ::1] sides, const float[::1
     cdef double *st_k = <double *> malloc(cap * G * sizeof(double))
     cdef double *st_m = <double *> malloc(cap * sizeof(double))
     if arg_r == NULL or arg_c == NULL or arg_ok == NULL or st_b == NULL or st_k == NULL or st_m == NULL:
-        free(arg_r)
-        free(arg_c)
-        free(arg_ok)
-        free(st_b)
-        free(st_k)
-        free(st_m)
+        _release(arg_r, arg_c, arg_ok, st_b, st_k, st_m)
         raise MemoryError()
     cdef double ck[4][G]
     cdef double cm4[4]
@@ -439,9 +444,4 @@ def band(const float[:, ::1] depth, const uint8_t[:, ::1] sides, const float[::1
                 left_ok = fnd[G - 1]
                 left_r = br[G - 1]
                 left_c = bc[G - 1]
-    free(arg_r)
-    free(arg_c)
-    free(arg_ok)
-    free(st_b)
-    free(st_k)
-    free(st_m)
+    _release(arg_r, arg_c, arg_ok, st_b, st_k, st_m)
