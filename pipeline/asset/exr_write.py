@@ -34,6 +34,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from pipeline.asset.files import atomic_open
+from pipeline.asset.images import isal_zlib
 from pipeline.errors import UserError
 
 MAGIC = 20000630  # the bytes 76 2f 31 01 as a little-endian int32
@@ -67,20 +68,15 @@ MAX_THREADS = 4  # deflate of 16-line chunks scales to a few cores; the bake run
 def _deflaters() -> list:
     """Candidate zlib encoders ``compress(data) -> bytes``, the preferred first: ISA-L at each of
     :data:`ISAL_LEVELS` when installed (5-10x faster than zlib), else zlib level 1 alone."""
-    try:
-        from isal import isal_zlib
-    except ImportError:
+    module = isal_zlib()
+    if module is None:
         return [lambda data: zlib.compress(data, 1)]
-    return [lambda data, level=level: isal_zlib.compress(data, level) for level in ISAL_LEVELS]
+    return [lambda data, level=level: module.compress(data, level) for level in ISAL_LEVELS]
 
 
 def exr_deflate() -> str:
     """Name of the deflate library :func:`write_exr_zip` uses: 'isal' or 'zlib'."""
-    try:
-        import isal  # noqa: F401
-    except ImportError:
-        return "zlib"
-    return "isal"
+    return "zlib" if isal_zlib() is None else "isal"
 
 
 def _attribute(name: str, kind: str, value: bytes) -> bytes:

@@ -320,13 +320,20 @@ def write_exr(path: str | os.PathLike, pixels: np.ndarray) -> str:
 _PNG_COLOR_TYPE = {1: 0, 2: 4, 3: 2, 4: 6}  # channels -> grey, grey + alpha, RGB, RGBA
 
 
+def isal_zlib():
+    """ISA-L's zlib module (``isal.isal_zlib``) where the ``isal`` package is installed, else None:
+    the deflate and CRC of our PNG and EXR encoders."""
+    try:
+        from isal import isal_zlib as module
+    except ImportError:
+        return None
+    return module
+
+
 def _compressor():
     """A zlib-format deflate stream at the fastest level: ISA-L's when installed, else zlib's."""
-    try:
-        from isal import isal_zlib
-    except ImportError:
-        return zlib.compressobj(1, zlib.DEFLATED, 15, 8, zlib.Z_FILTERED)
-    return isal_zlib.compressobj(1)
+    module = isal_zlib()
+    return module.compressobj(1) if module else zlib.compressobj(1, zlib.DEFLATED, 15, 8, zlib.Z_FILTERED)
 
 
 def _png_kernel():
@@ -340,20 +347,8 @@ def _png_kernel():
 
 def _crc32():
     """``crc32(data, value)``: ISA-L's when installed (15 x faster than zlib's here), else zlib's."""
-    try:
-        from isal import isal_zlib
-    except ImportError:
-        return zlib.crc32
-    return isal_zlib.crc32
-
-
-def png_deflate() -> str:
-    """Name of the deflate library :func:`write_png_rows` uses: 'isal' or 'zlib'."""
-    try:
-        import isal  # noqa: F401
-    except ImportError:
-        return "zlib"
-    return "isal"
+    module = isal_zlib()
+    return module.crc32 if module else zlib.crc32
 
 
 def write_png_rows(

@@ -29,6 +29,18 @@ cdef enum:
 # ---------------------------------------------------------------------------------------- rays
 
 
+cdef inline void empty_lane(float *p, Py_ssize_t j) noexcept nogil:
+    """Lane ``j`` of a packet as padding: at the origin along +z with tfar -1 < tnear, so Embree
+    skips it."""
+    p[0 * LANES + j] = 0.0
+    p[1 * LANES + j] = 0.0
+    p[2 * LANES + j] = 0.0
+    p[4 * LANES + j] = 0.0
+    p[5 * LANES + j] = 0.0
+    p[6 * LANES + j] = 1.0
+    p[8 * LANES + j] = -1.0
+
+
 def intersect_packets(uintptr_t fn, uintptr_t valid, uintptr_t scene, uintptr_t base, Py_ssize_t count,
                       Py_ssize_t stride):
     """Call ``fn(valid, scene, base + i * stride, NULL)`` for packets ``0 <= i < count`` (addresses)."""
@@ -103,13 +115,7 @@ def trace_slots(uintptr_t fn, uintptr_t valid, uintptr_t scene, float[:, ::1] pa
                     p[6 * LANES + j] = d[2, r]
                     p[8 * LANES + j] = tfar[r]
                 else:
-                    p[0 * LANES + j] = 0.0
-                    p[1 * LANES + j] = 0.0
-                    p[2 * LANES + j] = 0.0
-                    p[4 * LANES + j] = 0.0
-                    p[5 * LANES + j] = 0.0
-                    p[6 * LANES + j] = 1.0
-                    p[8 * LANES + j] = -1.0
+                    empty_lane(p, j)
                 ints[18 * LANES + j] = INVALID  # geomID
                 ints[19 * LANES + j] = INVALID  # instID
             call(<void *> valid, <void *> scene, <void *> p, NULL)
@@ -130,6 +136,7 @@ def trace_slots(uintptr_t fn, uintptr_t valid, uintptr_t scene, float[:, ::1] pa
                     prim_out[r] = ints[17 * LANES + j]
                     uv_out[0, r] = p[15 * LANES + j]
                     uv_out[1, r] = p[16 * LANES + j]
+
 
 
 cdef Py_ssize_t trace_packet(intersect16_t call, void *valid, void *scene, float *p, const float *ox,
@@ -155,13 +162,7 @@ cdef Py_ssize_t trace_packet(intersect16_t call, void *valid, void *scene, float
         p[6 * LANES + j] = sign * dz[r]
         p[8 * LANES + j] = tf
     for j in range(n, LANES):
-        p[0 * LANES + j] = 0.0
-        p[1 * LANES + j] = 0.0
-        p[2 * LANES + j] = 0.0
-        p[4 * LANES + j] = 0.0
-        p[5 * LANES + j] = 0.0
-        p[6 * LANES + j] = 1.0
-        p[8 * LANES + j] = -1.0
+        empty_lane(p, j)
     for j in range(LANES):
         ints[18 * LANES + j] = INVALID  # geomID
         ints[19 * LANES + j] = INVALID  # instID
