@@ -34,7 +34,7 @@ KERNELS = [
     Extension("pipeline.asset._kernels", ["pipeline/asset/_kernels.pyx"]),
     Extension("pipeline.bake._kernels", ["pipeline/bake/_kernels.pyx"]),
     Extension("pipeline.geometry._kernels", ["pipeline/geometry/_kernels.pyx"]),
-    Extension("pipeline.geometry._cone", ["pipeline/geometry/_cone.pyx"]),
+    Extension("pipeline.geometry._cone", ["pipeline/geometry/_cone.pyx"], depends=["pipeline/geometry/_cone_simd.h"]),
 ]
 
 setup(ext_modules=cythonize(KERNELS, language_level=3), cmdclass={"build_ext": IEEEBuildExt})

@@ -329,6 +329,10 @@ def test_rejects_bad_input():
         relaxed_cone_map(np.full((4, 4), np.nan))
     with pytest.raises(ValueError, match="max_ratio"):
         relaxed_cone_map(np.zeros((4, 4)), max_ratio=2.0)
+    with pytest.raises(ValueError, match="max_ratio"):  # (below it the kernel's float32 bounds could underflow)
+        relaxed_cone_map(np.zeros((4, 4)), max_ratio=2.0**-21)
+    with pytest.raises(ValueError, match="texels a side"):
+        relaxed_cone_map(np.zeros((1, 1 << 22), np.float32))
 
 
 # --- encoding -------------------------------------------------------------------------------------

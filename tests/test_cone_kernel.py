@@ -62,6 +62,19 @@ def _ratios(band, depth, tile, max_ratio=1.0):
     return out
 
 
+def _tiny_gaps(shape, seed):
+    """Depths a float32 step or a subnormal apart: squares of their differences underflow float32,
+    the case the kernel's float32 bounds must still keep (pipeline/geometry/_cone_simd.h)."""
+    levels = np.array([0.0, 1e-45, 3e-45, 1e-30, 2e-30, 1e-20, 0.5, np.nextafter(0.5, 1, dtype=np.float32), 0.75])
+    return np.random.default_rng(seed).choice(levels, size=shape).astype(np.float32)
+
+
+def _ulp_steps(shape, seed):
+    """A slope of single float32 steps around 0.5 with noise of a few steps: near-ties everywhere."""
+    r = np.random.default_rng(seed).integers(0, 4, size=shape) + np.arange(shape[1])[None, :]
+    return (np.float32(0.5) + r.astype(np.float32) * np.spacing(np.float32(0.5))).astype(np.float32)
+
+
 MAPS = [
     ("brick 256", lambda: _brick(256)),
     ("brick 512", lambda: _brick(512)),
@@ -72,6 +85,8 @@ MAPS = [
     ("odd terraced 53x37", lambda: _terraced((53, 37), 4, levels=3)),
     ("one row 1x9", lambda: _noise((1, 9), 5)),
     ("one texel", lambda: np.full((1, 1), 0.5, np.float32)),
+    ("tiny gaps 48x40", lambda: _tiny_gaps((48, 40), 6)),
+    ("ulp steps 33x70", lambda: _ulp_steps((33, 70), 7)),
 ]
 
 
@@ -89,7 +104,7 @@ def test_cython_kernel_is_the_numba_kernel_to_the_bit(name, make, tile):
         assert (want < 1.0).mean() > 0.5  # the case does constrain most cones: the search ran
 
 
-@pytest.mark.parametrize("max_ratio", [1.0, 0.02])
+@pytest.mark.parametrize("max_ratio", [1.0, 0.02, 2.0**-20])
 def test_capped_ratios_are_the_numba_ratios(max_ratio):
     # a small cap makes every search start low in the pyramid; 1.0 from its top
     depth = _terraced((40, 72), 6, levels=20)

@@ -72,6 +72,8 @@ def test_extension_is_built_from_its_source(name):
     source = Path(module.__file__).parent / (name.rsplit(".", 1)[1] + ".pyx")
     if not source.exists():  # an installed wheel: no source beside it
         pytest.skip(f"{name} is installed without its source")
-    assert os.path.getmtime(module.__file__) >= os.path.getmtime(source), (
-        f"{module.__file__} is older than {source}: rebuild it (pip install -e .)"
-    )
+    # the headers an extension includes (pipeline/geometry/_cone_simd.h) count as its source
+    for path in [source, *sorted(source.parent.glob(source.stem + "_*.h"))]:
+        assert os.path.getmtime(module.__file__) >= os.path.getmtime(path), (
+            f"{module.__file__} is older than {path}: rebuild it (pip install -e .)"
+        )

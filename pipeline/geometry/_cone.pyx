@@ -1,25 +1,33 @@
 # cython: language_level=3, boundscheck=False, wraparound=False, cdivision=True, initializedcheck=False
 """The compiled kernel of :func:`pipeline.geometry.cone.relaxed_cone_map` (Cython, built at install):
-``pipeline/geometry/cone_kernel.py`` (numba, the fallback where this extension is not built) ported
-loop for loop. The algorithm and its proof are in ``docs/CONE.md``.
+the search of ``pipeline/geometry/cone_kernel.py`` (numba, the fallback where this extension is not
+built), with its bounds in float32, 4 sources per instruction (``_cone_simd.h``). The algorithm and
+its proof are in ``docs/CONE.md``.
 
-The ratios are the numba kernel's to the bit (tests/test_cone_kernel.py): the same float64
-operations in the same order, IEEE as compiled by setup.py (no fast-math, ``-ffp-contract=off``), so
-a division by zero gives inf / NaN as numba's ``error_model="numpy"`` does (``cdivision``: no
-ZeroDivisionError); ``min`` / ``max`` as Python and numba evaluate them (the first argument unless
-the second is strictly past it, so a NaN second argument is never taken); ``%`` on the unwrapped
-(possibly negative) texel offsets floors as in Python. Every other integer division has operands
-that are never negative. Where numba's kernel picks "this value or inf" branch-free, this one takes
-``max(value, +0 or inf)`` (``_or_inf``): the same double, since every value picked so is a sum of
-squares, or one over a positive square, so +0 or more (NaN only where inf is picked). ``band``
-runs without the GIL (cone.py runs bands on one thread per core).
+The ratios are the numba kernel's to the bit (tests/test_cone_kernel.py). A ratio is the minimum of
+the exact float64 tests of the sides the search reaches (``_leaf``: the same float64 operations in
+the same order, IEEE as compiled by setup.py, no fast-math, ``-ffp-contract=off``), and the float32
+bounds that steer and prune the search (block keys, limits, the leaf pre-test) only ever err towards
+keeping a block, so the search reaches every side whose exact test could lower a ratio: why each
+bound does is in the header. The order the search visits blocks in (and so which of two equal sides
+a texel records for its neighbours' first bounds) may differ from numba's; the minimum does not.
+
+Where float64 remains it follows numba: a division by zero gives inf / NaN as numba's
+``error_model="numpy"`` does (``cdivision``: no ZeroDivisionError); ``min`` / ``max`` as Python and
+numba evaluate them (the first argument unless the second is strictly past it, so a NaN second
+argument is never taken); ``%`` on the unwrapped (possibly negative) texel offsets floors as in
+Python. Every other integer division has operands that are never negative. Where numba's kernel
+picks "this value or inf" branch-free, this one takes ``max(value, +0 or inf)`` (``_or_inf``): the
+same double, since every value picked so is a sum of squares, or one over a positive square, so +0
+or more (NaN only where inf is picked). ``band`` runs without the GIL (cone.py runs bands on one
+thread per core).
 
 Arrays as in cone_kernel.py: ``depth`` (H, W) float32 normalised depth, ``sides`` (H, W) uint8
 descending side bits (1 = +column, 2 = -column, 4 = +row, 8 = -row), ``pyramid`` the per-direction
 shallowest-side pyramid of ``cone._side_pyramid``; texel offsets are unwrapped (a texel of the copy of
 the map ``kr`` periods down and ``kc`` across is (r + kr * H, c + kc * W)). Ratios are float64, UV
 units per unit depth. The 2-D arrays, the pyramid and the distance tables must be C-contiguous (as
-cone.py makes them).
+cone.py makes them), and H, W under 2**22 (texel coordinates exact in float32; cone.py checks).
 """
 
 from libc.math cimport INFINITY, sqrt
@@ -41,9 +49,20 @@ cdef extern from *:
     double _or_inf "cone_or_inf"(bint ok, double a) noexcept nogil
 
 
-# texels of a row searched together (cone_kernel._GROUP): one walk of the pyramid serves them all
-cdef enum:
-    G = 4
+# the float32 bounds of the search (why they keep the ratios exact: the header and docs/CONE.md)
+cdef extern from "_cone_simd.h":
+    enum: G "CONE_G"  # texels of a row searched together: one walk of the pyramid serves them all
+    float _down_f "cone_down_f"(double x) noexcept nogil
+    float _up_f "cone_up_f"(double x) noexcept nogil
+    void _col_parts "cone_col_parts"(float lo, float hi, const float *srcf, float inv2, float *part,
+                                     int *valid) noexcept nogil
+    bint _child_keep "cone_child_keep"(const float *cp, const int *cv, const float *rp, const int *rv,
+                                       const float *m, const float *ds, const float *lim) noexcept nogil
+    float _child_keys "cone_child_keys"(const float *cp, const int *cv, const float *rp, const int *rv,
+                                        const float *m, const float *ds, float *key) noexcept nogil
+    unsigned _leaf_pass "cone_leaf_pass"(float da, unsigned bits, float cdc, bint by_row, float cl, float rx,
+                                         const float *srcf, const float *ds, const float *lim,
+                                         float invw) noexcept nogil
 
 
 cdef inline double _fmin(double a, double b) noexcept nogil:
@@ -130,21 +149,15 @@ cdef inline double _block_key(const float *pyramid, const int64_t *offsets, cons
     return _fmin(_fmin(k0, k1), _fmin(k2, k3))
 
 
-cdef inline void _parts(int64_t lo, int64_t hi, double x, int64_t s, double inv2, double *part,
-                        uint8_t *valid) noexcept nogil:
-    """cone_kernel._parts: ``part`` = (across, plus, minus), ``valid`` = (hi > s, lo <= s)."""
-    part[0] = _gap2(lo, hi, x) * inv2
-    part[1] = _gap2(_imax(lo, s) + 1, hi, x) * inv2
-    part[2] = _gap2(lo, _imin(hi - 1, s), x) * inv2
+cdef inline void _parts(int64_t lo, int64_t hi, double x, int64_t s, double inv2, float *part,
+                        int *valid) noexcept nogil:
+    """cone_kernel._parts of a row span, rounded to float32 (the header's bounds): ``part`` =
+    (across, plus, minus), ``valid`` = (hi > s, lo <= s)."""
+    part[0] = <float> (_gap2(lo, hi, x) * inv2)
+    part[1] = <float> (_gap2(_imax(lo, s) + 1, hi, x) * inv2)
+    part[2] = <float> (_gap2(lo, _imin(hi - 1, s), x) * inv2)
     valid[0] = hi > s
     valid[1] = lo <= s
-
-
-cdef inline double _dir_key(double n, float m, double ds, bint ok) noexcept nogil:
-    """cone_kernel._dir_key: ``n`` over (ds - m)**2; inf where the direction cannot count."""
-    cdef double g = ds - <double> m
-    cdef double k = n / (g * g)
-    return _or_inf(ok & (g > 0.0), k)
 
 
 cdef inline double _leaf(const float *depth, const uint8_t *sides, int64_t w, double ds, int64_t rm,
@@ -211,15 +224,22 @@ def band(const float[:, ::1] depth, const uint8_t[:, ::1] sides, const float[::1
     cdef int64_t *arg_c = <int64_t *> calloc(w, sizeof(int64_t))
     cdef uint8_t *arg_ok = <uint8_t *> calloc(w, sizeof(uint8_t))
     cdef int64_t *st_b = <int64_t *> malloc(cap * sizeof(int64_t))
-    cdef double *st_k = <double *> malloc(cap * G * sizeof(double))
-    cdef double *st_m = <double *> malloc(cap * sizeof(double))
+    cdef float *st_k = <float *> malloc(cap * G * sizeof(float))
+    cdef float *st_m = <float *> malloc(cap * sizeof(float))
     if arg_r == NULL or arg_c == NULL or arg_ok == NULL or st_b == NULL or st_k == NULL or st_m == NULL:
         _release(arg_r, arg_c, arg_ok, st_b, st_k, st_m)
         raise MemoryError()
-    cdef double ck[4][G]
-    cdef double cm4[4]
+    cdef float ck[4][G]
+    cdef float cm4[4]
     cdef int64_t cb4[4]
-    cdef double kk[G]
+    cdef float kk[G]
+    cdef float ds32[G]
+    cdef float limf[G]  # limit rounded up to float32 (a block is kept when a key is below it)
+    cdef float mdir[4]
+    cdef float srcf[G]
+    cdef float invw = <float> (1.0 / <double> w)
+    cdef float iw2f = <float> iw2
+    cdef unsigned pmask
     cdef int64_t src[G]
     cdef double ds[G]
     cdef double best[G]
@@ -227,20 +247,17 @@ def band(const float[:, ::1] depth, const uint8_t[:, ::1] sides, const float[::1
     cdef uint8_t fnd[G]
     cdef int64_t br[G]
     cdef int64_t bc[G]
-    cdef double cpart[2][G][3]  # _parts of the 2 child column spans, per source
-    cdef uint8_t cvalid[2][G][2]
-    cdef double rpart0[3]
-    cdef double rpart1[3]
-    cdef uint8_t rvalid0[2]
-    cdef uint8_t rvalid1[2]
-    cdef double *rpart
-    cdef uint8_t *rvalid
+    cdef float cpart[2][3][G]  # _parts of the 2 child column spans, [span][part][source]
+    cdef int cvalid[2][2][G]
+    cdef float rpart[2][3]  # and of the 2 row spans (one for all sources)
+    cdef int rvalid[2][2]
     cdef int64_t rs, cg, c0s, g, t, ra, ca, i, j, kr, kc, k, sp, start, size, level, bb, m26
     cdef int64_t rm0, cm0, dr0, rm, cm, a, b, dc, child, rb, cb, r0, rm_, r1, c0, cm_, c1, n, ii, jj, base
     cdef bint left_ok, up, ok, keep
+    cdef uint8_t sb
     cdef int64_t left_r, left_c
-    cdef double y, x, q, reach, rg, span, lo, hi, lo_c, hi_c, m, cl, rx, k0, ac, cp, cn
-    cdef float m0, m1, m2, m3
+    cdef double y, x, q, reach, rg, span, lo, hi, lo_c, hi_c, cl, rx
+    cdef float m
     m26 = (<int64_t> 1 << 26) - 1
     with nogil:
         for rs in range(r_start, r_stop):
@@ -255,6 +272,8 @@ def band(const float[:, ::1] depth, const uint8_t[:, ::1] sides, const float[::1
                 for g in range(G):
                     src[g] = _imin(c0s + g, w - 1)
                     ds[g] = <double> dp[rs * w + src[g]]
+                    ds32[g] = dp[rs * w + src[g]]
+                    srcf[g] = <float> src[g]
                     best[g] = max_ratio
                     fnd[g] = False
                     br[g] = 0
@@ -284,6 +303,7 @@ def band(const float[:, ::1] depth, const uint8_t[:, ::1] sides, const float[::1
                 for g in range(G):
                     rg = best[g] * (ds[g] - lowest)
                     limit[g] = best[g] * best[g] * slack if rg > 0.0 else 0.0
+                    limf[g] = _up_f(limit[g])
                     reach = _fmax(reach, rg)
                 sp = 0
                 if reach > 0.0:
@@ -308,9 +328,9 @@ def band(const float[:, ::1] depth, const uint8_t[:, ::1] sides, const float[::1
                                     keep = False
                                     m = INFINITY
                                     for g in range(G):
-                                        kk[g] = _block_key(pyr, offs, cls, start, i, j, kr, kc, rs, src[g], ds[g],
-                                                           h, w)
-                                        keep = keep | (kk[g] < limit[g])
+                                        kk[g] = _down_f(_block_key(pyr, offs, cls, start, i, j, kr, kc, rs, src[g],
+                                                                   ds[g], h, w))
+                                        keep = keep | (kk[g] < limf[g])
                                         m = _fmin(m, kk[g])
                                     if keep:
                                         k = sp
@@ -330,7 +350,7 @@ def band(const float[:, ::1] depth, const uint8_t[:, ::1] sides, const float[::1
                     sp -= 1
                     keep = False
                     for g in range(G):
-                        keep = keep | (st_k[sp * G + g] < limit[g])
+                        keep = keep | (st_k[sp * G + g] < limf[g])
                     if not keep:
                         continue
                     bb = st_b[sp]
@@ -353,7 +373,13 @@ def band(const float[:, ::1] depth, const uint8_t[:, ::1] sides, const float[::1
                                 cm = cm0 + b
                                 if cm >= w:
                                     break
+                                sb = sp_[rm * w + cm]
+                                pmask = _leaf_pass(dp[rm * w + cm], sb, <float> (cm + kc * w),
+                                                   (((sb & 4) != 0) & (dr0 + a >= 0)) | (((sb & 8) != 0) & (dr0 + a <= 0)),
+                                                   <float> cl, <float> rx, srcf, ds32, limf, invw)
                                 for g in range(G):
+                                    if not (pmask >> g) & 1:
+                                        continue
                                     dc = cm0 + b + kc * w - src[g]
                                     q = _leaf(dp, sp_, w, ds[g], rm, cm, dr0 + a, dc, cac[_iabs(dc)], cl, rx,
                                               ral[_iabs(dc)], limit[g])
@@ -363,6 +389,7 @@ def band(const float[:, ::1] depth, const uint8_t[:, ::1] sides, const float[::1
                                         br[g] = rs + dr0 + a
                                         bc[g] = src[g] + dc
                                         limit[g] = q * q * slack
+                                        limf[g] = _up_f(limit[g])
                         continue
                     child = level - 1
                     rb = rws[child]
@@ -376,48 +403,26 @@ def band(const float[:, ::1] depth, const uint8_t[:, ::1] sides, const float[::1
                     cm_ = _imin((ca + 1) << child, w) + kc * w
                     c1 = _imin((ca + 2) << child, w) + kc * w
                     # the 4 children share 2 row spans (one set for all sources) and 2 column spans
-                    _parts(r0, rm_, y, rs, ih2, rpart0, rvalid0)
-                    _parts(rm_, r1, y, rs, ih2, rpart1, rvalid1)
-                    for g in range(G):
-                        x = src[g] + 0.5
-                        _parts(c0, cm_, x, src[g], iw2, cpart[0][g], cvalid[0][g])
-                        _parts(cm_, c1, x, src[g], iw2, cpart[1][g], cvalid[1][g])
+                    _parts(r0, rm_, y, rs, ih2, &rpart[0][0], &rvalid[0][0])
+                    _parts(rm_, r1, y, rs, ih2, &rpart[1][0], &rvalid[1][0])
+                    _col_parts(<float> c0, <float> cm_, srcf, iw2f, &cpart[0][0][0], &cvalid[0][0][0])
+                    _col_parts(<float> cm_, <float> c1, srcf, iw2f, &cpart[1][0][0], &cvalid[1][0][0])
                     n = 0
                     for a in range(2):
                         ii = ra + a
                         if ii >= rb:
                             break
-                        if a == 0:
-                            rpart = rpart0
-                            rvalid = rvalid0
-                        else:
-                            rpart = rpart1
-                            rvalid = rvalid1
                         for b in range(2):
                             jj = ca + b
                             if jj >= cb:
                                 break
                             base = offs[child] + 4 * (ii * cb + jj)
-                            m0 = pyr[base]
-                            m1 = pyr[base + 1]
-                            m2 = pyr[base + 2]
-                            m3 = pyr[base + 3]
-                            keep = False
-                            m = INFINITY
-                            for g in range(G):
-                                ac = cpart[b][g][0]
-                                cp = cpart[b][g][1]
-                                cn = cpart[b][g][2]
-                                k0 = _fmin(
-                                    _fmin(_dir_key(cp + rpart[0], m0, ds[g], cvalid[b][g][0]),
-                                          _dir_key(cn + rpart[0], m1, ds[g], cvalid[b][g][1])),
-                                    _fmin(_dir_key(rpart[1] + ac, m2, ds[g], rvalid[0]),
-                                          _dir_key(rpart[2] + ac, m3, ds[g], rvalid[1])),
-                                )
-                                kk[g] = k0
-                                keep = keep | (k0 < limit[g])
-                                m = _fmin(m, k0)
-                            if keep:
+                            for d in range(4):
+                                mdir[d] = pyr[base + d]
+                            if _child_keep(&cpart[b][0][0], &cvalid[b][0][0], &rpart[a][0], &rvalid[a][0], mdir, ds32,
+                                           limf):
+                                m = _child_keys(&cpart[b][0][0], &cvalid[b][0][0], &rpart[a][0], &rvalid[a][0],
+                                                mdir, ds32, kk)
                                 k = n
                                 while k > 0 and cm4[k - 1] < m:
                                     cm4[k] = cm4[k - 1]

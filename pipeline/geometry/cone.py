@@ -36,6 +36,10 @@ _NONE = np.float32(4.0)  # side depth meaning "no descending side here": deeper 
 _PLUS_C, _MINUS_C, _PLUS_R, _MINUS_R = 1, 2, 4, 8  # side bits of descending_sides
 _BAND_ROWS = 16  # rows one thread bakes in order (each texel starts from its neighbours' answers)
 _PRUNE_SLACK = 1.0 + 1e-9  # a block is dropped only when its bound beats the best by more than rounding
+# the compiled kernel's float32 bounds hold for texel coordinates exact in float32 and squared
+# limits far above float32's underflow (_cone_simd.h)
+_SIDE_MAX = 1 << 22
+_RATIO_MIN = 2.0**-20
 
 
 def _check_depth(depth):
@@ -172,7 +176,8 @@ def relaxed_cone_map(depth: np.ndarray, *, tile: bool = True, max_ratio: float =
         map is alone (clamp): only sides between texels of the map count; what lies outside
         [0, 1]^2 is not part of the height field.
     max_ratio : float
-        Cap on the ratio, in (0, 1] (the sqrt encoding stores at most 1).
+        Cap on the ratio, in [2**-20, 1] (the sqrt encoding stores at most 1). H and W must be under
+        2**22.
 
     Returns
     -------
@@ -183,9 +188,11 @@ def relaxed_cone_map(depth: np.ndarray, *, tile: bool = True, max_ratio: float =
         ``depth``.
     """
     depth = _check_depth(depth)
-    if not (0.0 < float(max_ratio) <= CONE_RATIO_MAX):
-        raise ValueError(f"max_ratio must be in (0, {CONE_RATIO_MAX}], not {max_ratio}")
+    if not (_RATIO_MIN <= float(max_ratio) <= CONE_RATIO_MAX):
+        raise ValueError(f"max_ratio must be in [2**-20, {CONE_RATIO_MAX}], not {max_ratio}")
     h, w = depth.shape
+    if max(h, w) >= _SIDE_MAX:
+        raise ValueError(f"a cone map is at most {_SIDE_MAX - 1} texels a side, not {h} x {w}")
     sides = descending_sides(depth, bool(tile))
     pyramid, offsets, rows, cols = _side_pyramid(depth, sides)
     tables = _distance_tables(h, w)
