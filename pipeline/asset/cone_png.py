@@ -1,7 +1,7 @@
 """``cone.png``: a relaxed cone map (:mod:`pipeline.geometry.cone`) as a 16-bit grey PNG.
 
 The stored value is ``e = sqrt(ratio)`` on the 16-bit grid, rounded down
-(:func:`pipeline.geometry.cone.encode_cone`), row 0 = v = 1; a shader decodes ``ratio = e * e``.
+(:func:`pipeline.geometry.cone.encode_cone_codes`), row 0 = v = 1; a shader decodes ``ratio = e * e``.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import os
 import numpy as np
 
 from pipeline.asset.images import read_image, write_png_rows
-from pipeline.geometry.cone import decode_cone, encode_cone
+from pipeline.geometry.cone import decode_cone, encode_cone_codes
 
 
 def write_cone_png(path: str | os.PathLike, cone: np.ndarray) -> str:
@@ -30,8 +30,7 @@ def write_cone_png(path: str | os.PathLike, cone: np.ndarray) -> str:
         The path written (through :func:`pipeline.asset.images.write_png_rows`, the bake's own
         encoder: no OpenImageIO on the cone stage's path).
     """
-    # encode_cone's values are k / 65535 for integers k: rint gives k back exactly
-    q = np.rint(encode_cone(cone) * 65535.0).astype(np.uint16)
+    q = encode_cone_codes(cone)
     h, w = q.shape
     write_png_rows(path, h, w, 1, 16, lambda r0, r1: q[r0:r1])
     return os.fspath(path)

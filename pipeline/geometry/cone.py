@@ -227,8 +227,8 @@ def relaxed_cone_map(depth: np.ndarray, *, tile: bool = True, max_ratio: float =
     return out.astype(np.float32)
 
 
-def encode_cone(cone: np.ndarray) -> np.ndarray:
-    """Cone ratios -> the stored texture value ``e = sqrt(ratio)``, on the 16-bit grid.
+def encode_cone_codes(cone: np.ndarray) -> np.ndarray:
+    """Cone ratios -> the stored 16-bit codes ``k = floor(sqrt(ratio) * 65535)``.
 
     Parameters
     ----------
@@ -237,17 +237,30 @@ def encode_cone(cone: np.ndarray) -> np.ndarray:
 
     Returns
     -------
-    encoded : (H, W) float64
-        ``floor(sqrt(ratio) * 65535) / 65535`` in [0, 1]: exactly representable in a 16-bit PNG,
-        and ``decode_cone(encoded) <= ratio`` (rounded down, so a decoded cone is never wider than
-        the baked one).
+    codes : (H, W) uint16
+        The largest k with ``(k / 65535) ** 2 <= ratio`` in float64 (rounded down, so a decoded
+        cone is never wider than the baked one): ``cone.png``'s pixels.
     """
-    cone = np.asarray(cone, dtype=np.float64)
-    if not np.all(np.isfinite(cone)) or cone.min(initial=0.0) < 0.0 or cone.max(initial=0.0) > CONE_RATIO_MAX:
+    c = np.asarray(cone, dtype=np.float64)
+    lo, hi = (float(c.min()), float(c.max())) if c.size else (0.0, 0.0)
+    if not (0.0 <= lo and hi <= CONE_RATIO_MAX):  # (NaN fails both)
         raise ValueError(f"cone ratios must be finite and in [0, {CONE_RATIO_MAX}]")
-    k = np.floor(np.sqrt(cone) * 65535.0)
-    k -= (k / 65535.0) ** 2 > cone  # (rounding in the product could have gone up)
-    return k / 65535.0
+    # in place over one float64 buffer: the map is 32 MB at 2048²
+    k = np.sqrt(c)
+    k *= 65535.0
+    np.floor(k, out=k)
+    back = k / 65535.0
+    back *= back
+    k -= back > c  # (rounding in the product could have gone up)
+    return k.astype(np.uint16)
+
+
+def encode_cone(cone: np.ndarray) -> np.ndarray:
+    """Cone ratios (as :func:`encode_cone_codes` takes them) -> the stored texture value
+    ``e = sqrt(ratio)`` on the 16-bit grid: (H, W) float64 ``floor(sqrt(ratio) * 65535) / 65535``
+    in [0, 1], the codes over 65535, exactly representable in a 16-bit PNG, with
+    ``decode_cone(encoded) <= ratio``."""
+    return encode_cone_codes(cone) / 65535.0
 
 
 def decode_cone(encoded: np.ndarray) -> np.ndarray:
