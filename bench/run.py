@@ -314,9 +314,11 @@ def timings_only(tool, out):
     return {"stages_s": timings, "diagnostics_s": info.get("diagnostics_s", 0.0)}
 
 
-def _add_ceiling(row, case_name, res):
+def _add_ceiling(row, case_name, res, ray_rates=()):
     """Embree's ceiling for the case's rays on this machine, measured now (bench/bench_rays.py), and
-    ours' ray stage as a fraction of it."""
+    ours' ray stage as a fraction of it: the best ray stage of the repeats (``ray_rates``, Mrays/s;
+    the row's own where empty), as the ceiling is the best of its repeats. The row is the repeat with
+    the best whole command, whose ray stage need not be the best one."""
     from bench import bench_rays
     from pipeline.bake.rays import available_cpus
 
@@ -338,13 +340,16 @@ def _add_ceiling(row, case_name, res):
     }
     row["ray_ceiling_mrays_per_s"] = m["ceiling"] / 1e6
     row["ray_ideal_mrays_per_s"] = m["ideal"] / 1e6
-    if row.get("mrays_per_s"):
-        row["ray_fraction"] = row["mrays_per_s"] / row["ray_ceiling_mrays_per_s"]
-        row["ray_fraction_of_ideal"] = row["mrays_per_s"] / row["ray_ideal_mrays_per_s"]
+    rates = [r for r in ray_rates if r] or ([row["mrays_per_s"]] if row.get("mrays_per_s") else [])
+    if rates:
+        row["ray_stage_best_mrays_per_s"] = max(rates)
+        row["ray_stage_mrays_per_s_repeats"] = list(rates)
+        row["ray_fraction"] = max(rates) / row["ray_ceiling_mrays_per_s"]
+        row["ray_fraction_of_ideal"] = max(rates) / row["ray_ideal_mrays_per_s"]
     print(
         f"  ceiling: Embree on {threads} cores {m['ceiling'] / 1e6:.2f} Mrays/s (ideal: "
-        f"{m['embree_1_cpu'] / 1e6:.2f} per core x {threads} = {m['ideal'] / 1e6:.2f}); ours' ray stage "
-        f"{row.get('mrays_per_s') or 0:.2f} = {row.get('ray_fraction', 0):.0%} "
+        f"{m['embree_1_cpu'] / 1e6:.2f} per core x {threads} = {m['ideal'] / 1e6:.2f}); ours' best ray stage "
+        f"{row.get('ray_stage_best_mrays_per_s') or 0:.2f} = {row.get('ray_fraction', 0):.0%} "
         f"({row.get('ray_fraction_of_ideal', 0):.0%} of the ideal)",
         flush=True,
     )
@@ -415,8 +420,8 @@ def print_stages(rows):
 def markdown_table(rows):
     """The README's speed table: one line a (case, resolution, tool)."""
     lines = [
-        "| case | map | tool | whole command, s | peak RSS, MB | Mrays/s | of Embree's ceiling (ideal) | "
-        "height error, mean | normal error p50 / p99, deg | load |",
+        "| case | map | tool | whole command, s | peak RSS, MB | Mrays/s | "
+        "best ray stage, of Embree's ceiling (ideal) | height error, mean | normal error p50 / p99, deg | load |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -572,6 +577,7 @@ def main(argv=None):
         run_tools = ["ours"] if res == SCALE_RESOLUTION and res not in args.res else tools
         for tool in run_tools:
             best = None
+            ray_rates = []  # (ours: every successful repeat's ray stage, Mrays/s)
             for attempt in range(args.repeat):
                 out = work / f"{case_name}-{res}-{tool}"
                 if out.exists():
@@ -617,12 +623,14 @@ def main(argv=None):
                     ),
                     flush=True,
                 )
+                if not row.get("error") and row.get("mrays_per_s"):
+                    ray_rates.append(row["mrays_per_s"])
                 if best is None or (not row.get("error") and (best.get("error") or row["wall_s"] < best["wall_s"])):
                     best = row
                 if not args.keep:
                     shutil.rmtree(out, ignore_errors=True)
             if tool == "ours" and not args.no_ceiling and not best.get("error"):
-                _add_ceiling(best, case_name, res)
+                _add_ceiling(best, case_name, res, ray_rates)
             rows.append(best)
         reference = evaluate.reference_accuracy(truth) if truth is not None else {}
         if reference:
