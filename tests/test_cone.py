@@ -23,7 +23,14 @@ from helpers.data import GODOT
 from pipeline.asset.cone_png import read_cone_png, write_cone_png
 from pipeline.asset.images import image_info, read_image
 from pipeline.geometry import cone as cone_mod
-from pipeline.geometry.cone import CONE_RATIO_MAX, decode_cone, descending_sides, encode_cone, relaxed_cone_map
+from pipeline.geometry.cone import (
+    CONE_RATIO_MAX,
+    decode_cone,
+    descending_sides,
+    encode_cone,
+    encode_cone_codes,
+    relaxed_cone_map,
+)
 
 BRICKS = GODOT / "texture_bricks_depth.jpg"
 
@@ -355,6 +362,23 @@ def test_encoding_round_trips_through_a_16_bit_png(tmp_path):
     np.testing.assert_allclose(e * e, dec, rtol=1e-6, atol=1e-12)
     with pytest.raises(ValueError):
         encode_cone(np.array([[1.5]]))
+
+
+def test_codes_are_the_largest_whose_square_fits():
+    """encode_cone_codes: the largest k with (k / 65535)^2 <= ratio in float64, for exact squares of
+    the grid, their float64 neighbours either side and random ratios; NaN and negatives refused."""
+    grid = (np.arange(65536) / 65535.0) ** 2
+    ratio = np.concatenate(
+        [grid, np.nextafter(grid, 0.0), np.clip(np.nextafter(grid, 2.0), 0.0, 1.0)]
+        + [np.random.default_rng(3).random(20000) ** p for p in (1, 4)]
+    )
+    k = encode_cone_codes(ratio).astype(np.int64)
+    assert np.all((k / 65535.0) ** 2 <= ratio)
+    assert np.all(((k + 1) / 65535.0) ** 2 > ratio)
+    assert np.array_equal(encode_cone(ratio), k / 65535.0)
+    for bad in (np.array([np.nan]), np.array([-1e-9])):
+        with pytest.raises(ValueError):
+            encode_cone_codes(bad)
 
 
 # --- ray marching ---------------------------------------------------------------------------------
