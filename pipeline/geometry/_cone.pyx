@@ -56,10 +56,8 @@ cdef extern from "_cone_simd.h":
     float _up_f "cone_up_f"(double x) noexcept nogil
     void _col_parts "cone_col_parts"(float lo, float hi, const float *srcf, float inv2, float *part,
                                      int *valid) noexcept nogil
-    bint _child_keep "cone_child_keep"(const float *cp, const int *cv, const float *rp, const int *rv,
-                                       const float *m, const float *ds, const float *lim) noexcept nogil
-    float _child_keys "cone_child_keys"(const float *cp, const int *cv, const float *rp, const int *rv,
-                                        const float *m, const float *ds, float *key) noexcept nogil
+    bint _child "cone_child"(const float *cp, const int *cv, const float *rp, const int *rv, const float *m,
+                             const float *ds, const float *lim, float *key, float *least) noexcept nogil
     unsigned _leaf_pass "cone_leaf_pass"(float da, unsigned bits, float cdc, bint by_row, float cl, float rx,
                                          const float *srcf, const float *ds, const float *lim,
                                          float invw) noexcept nogil
@@ -256,7 +254,7 @@ def band(const float[:, ::1] depth, const uint8_t[:, ::1] sides, const float[::1
     cdef bint left_ok, up, ok, keep
     cdef uint8_t sb
     cdef int64_t left_r, left_c
-    cdef double y, x, q, reach, rg, span, lo, hi, lo_c, hi_c, cl, rx
+    cdef double y, q, reach, rg, span, lo, hi, lo_c, hi_c, cl, rx
     cdef float m
     m26 = (<int64_t> 1 << 26) - 1
     with nogil:
@@ -419,10 +417,8 @@ def band(const float[:, ::1] depth, const uint8_t[:, ::1] sides, const float[::1
                             base = offs[child] + 4 * (ii * cb + jj)
                             for d in range(4):
                                 mdir[d] = pyr[base + d]
-                            if _child_keep(&cpart[b][0][0], &cvalid[b][0][0], &rpart[a][0], &rvalid[a][0], mdir, ds32,
-                                           limf):
-                                m = _child_keys(&cpart[b][0][0], &cvalid[b][0][0], &rpart[a][0], &rvalid[a][0],
-                                                mdir, ds32, kk)
+                            if _child(&cpart[b][0][0], &cvalid[b][0][0], &rpart[a][0], &rvalid[a][0], mdir, ds32, limf,
+                                      kk, &m):
                                 k = n
                                 while k > 0 and cm4[k - 1] < m:
                                     cm4[k] = cm4[k - 1]

@@ -179,43 +179,41 @@ static inline void cone_child_terms(const float *cp, const int *cv, const float 
     }
 }
 
-/* Whether a child block can hold a side below some source's limit (lim: the limits rounded up):
-   n * CONE_KEY_SAFE < lim * q in some direction, no division (most children are dropped here).
+/* One child block for the CONE_G sources: whether it can hold a side below some source's limit
+   (lim: the limits rounded up), decided as n * CONE_KEY_SAFE < lim * q in some direction, with no
+   division (most children are dropped here); where it can, its key per source (a lower bound on
+   the squared ratio any side in it puts on the source; inf where none can) into key[0 .. G) and
+   their minimum (the search's order) into *least, from the same terms. Returns 1 when kept.
    cp, cv: the child's column span parts and validity (cone_col_parts), rp, rv: its row span's
    (across, plus, minus) and (plus, minus) validity, m: its shallowest side depth per direction
    (+c, -c, +r, -r), ds: the sources' depths. */
-static inline int cone_child_keep(const float *cp, const int *cv, const float *rp, const int *rv,
-                                  const float *m, const float *ds, const float *lim) {
-    const cone_v4f safe = cone_v4_all(CONE_KEY_SAFE);
+static inline int cone_child(const float *cp, const int *cv, const float *rp, const int *rv, const float *m,
+                             const float *ds, const float *lim, float *key, float *least) {
+    const cone_v4f safe = cone_v4_all(CONE_KEY_SAFE), inf = cone_v4_all(INFINITY);
+    cone_terms t[CONE_G / 4];
     cone_v4i any = cone_v4_mask(0);
     for (int h = 0; h < CONE_G; h += 4) {
-        cone_terms t;
-        cone_child_terms(cp, cv, rp, rv, m, ds, h, &t);
+        cone_terms *th = &t[h / 4];
+        cone_child_terms(cp, cv, rp, rv, m, ds, h, th);
         cone_v4f l = cone_v4_load(lim + h);
         for (int d = 0; d < 4; d++)
-            any = CONE_OR(any, CONE_AND(t.ok[d], CONE_LT(CONE_MUL(t.n[d], safe), CONE_MUL(l, t.q[d]))));
+            any = CONE_OR(any, CONE_AND(th->ok[d], CONE_LT(CONE_MUL(th->n[d], safe), CONE_MUL(l, th->q[d]))));
     }
-    return cone_v4_bits(any) != 0;
-}
-
-/* The child's key per source (a lower bound on the squared ratio any side in it puts on the
-   source; inf where none can) into key[0 .. G); returns their minimum (the search's order). */
-static inline float cone_child_keys(const float *cp, const int *cv, const float *rp, const int *rv,
-                                    const float *m, const float *ds, float *key) {
-    const cone_v4f safe = cone_v4_all(CONE_KEY_SAFE), inf = cone_v4_all(INFINITY);
-    cone_v4f least = inf;
+    if (cone_v4_bits(any) == 0)
+        return 0;
+    cone_v4f low = inf;
     for (int h = 0; h < CONE_G; h += 4) {
-        cone_terms t;
-        cone_child_terms(cp, cv, rp, rv, m, ds, h, &t);
+        const cone_terms *th = &t[h / 4];
         cone_v4f k = inf;
         for (int d = 0; d < 4; d++)
-            k = cone_v4_min(k, cone_v4_pick(t.ok[d], CONE_MUL(CONE_DIV(t.n[d], t.q[d]), safe), inf));
+            k = cone_v4_min(k, cone_v4_pick(th->ok[d], CONE_MUL(CONE_DIV(th->n[d], th->q[d]), safe), inf));
         memcpy(key + h, &k, 16);
-        least = cone_v4_min(least, k);
+        low = cone_v4_min(low, k);
     }
-    float a = CONE_LANE(least, 1) < CONE_LANE(least, 0) ? CONE_LANE(least, 1) : CONE_LANE(least, 0);
-    float b = CONE_LANE(least, 3) < CONE_LANE(least, 2) ? CONE_LANE(least, 3) : CONE_LANE(least, 2);
-    return b < a ? b : a;
+    float a0 = CONE_LANE(low, 1) < CONE_LANE(low, 0) ? CONE_LANE(low, 1) : CONE_LANE(low, 0);
+    float b0 = CONE_LANE(low, 3) < CONE_LANE(low, 2) ? CONE_LANE(low, 3) : CONE_LANE(low, 2);
+    *least = b0 < a0 ? b0 : a0;
+    return 1;
 }
 
 /* Which sources a side of texel a could give a ratio below its limit: bit g clear only where
