@@ -42,9 +42,25 @@ MESHES = {  # name -> (high-poly path under --data, low-poly path or None = deci
 }
 
 
+def range_ratio(manifest):
+    """``(max - min) / (p99.9 - p0.1)`` of a baked asset's accepted heights, and the two
+    percentiles (object units): the robust range counts as at least the bake's noise floor, where
+    it is rounding (a low-poly equal to its high-poly: suzanne; pipeline/bake/hits.py
+    height_noise). Accepted: covered (mask.png) and not a miss (misses.png)."""
+    from pipeline.asset.images import read_image
+
+    d = manifest["_dir"]
+    h = read_image(os.path.join(d, "height.exr"))[:, :, 0]
+    mask = read_image(os.path.join(d, "mask.png"))[:, :, 0] > 0.5
+    miss = read_image(os.path.join(d, "misses.png"))[:, :, 0] > 0.5
+    acc = h[mask & ~miss]
+    lo, hi = np.percentile(acc, [0.1, 99.9])
+    noise = manifest["stats"]["stray_test"].get("noise", 0.0)
+    return float((acc.max() - acc.min()) / max(hi - lo, noise, 1e-30)), float(lo), float(hi)
+
+
 def measure(name, data, res, faces, uv_quality, folder):
     """Bake one mesh; its row."""
-    from pipeline.asset.images import read_image
     from pipeline.bake import BakeConfig, bake
 
     high_rel, low_rel = MESHES[name]
@@ -64,12 +80,7 @@ def measure(name, data, res, faces, uv_quality, folder):
         )
     )
     wall = time.perf_counter() - t0
-    d = m["_dir"]
-    h = read_image(os.path.join(d, "height.exr"))[:, :, 0]
-    mask = read_image(os.path.join(d, "mask.png"))[:, :, 0] > 0.5
-    miss = read_image(os.path.join(d, "misses.png"))[:, :, 0] > 0.5
-    acc = h[mask & ~miss]
-    lo, hi = np.percentile(acc, [0.1, 99.9])
+    ratio, lo, hi = range_ratio(m)
     st, low_info = m["stats"], m["inputs"]["low"]
     return {
         "mesh": name,
@@ -78,9 +89,7 @@ def measure(name, data, res, faces, uv_quality, folder):
         "covered": st["coverage"],
         "utilisation": st.get("xatlas_utilization"),
         "unwrap_s": st.get("unwrap_s"),
-        # against the bake's noise floor where the robust range is rounding (a low-poly equal to
-        # its high-poly: suzanne), see pipeline/bake/hits.py height_noise
-        "range_ratio": float((acc.max() - acc.min()) / max(hi - lo, st["stray_test"].get("noise", 0.0), 1e-30)),
+        "range_ratio": ratio,
         "robust_range": float(hi - lo),
         "noise": st["stray_test"].get("noise", 0.0),
         "ray_miss_rate": st["ray_miss_rate"],

@@ -162,3 +162,19 @@ def test_cli_records_the_resolved_decimator(tmp_path, subdivisions, option, reso
     low = manifest["inputs"]["low"]
     assert (low["decimator"], low["intermediate_faces"]) == (resolved, intermediate)
     assert abs(manifest["files"]["mesh"]["faces"] - 300) <= 40  # after the unwrap's seam splits: faces stay
+
+
+def test_vertex_weights_keep_faces_where_they_are_raised():
+    """pymeshlab's quality weighting (bench/bench_range.py's error-weighted decimation): on a bumped
+    sphere whose vertices with x < 0 weigh 1000, that half keeps most of the low-poly's vertices;
+    unweighted, or with every weight 1, the two halves keep about as many."""
+    from pipeline.bake.lowpoly import _pymeshlab
+
+    p, f = _bumped_sphere(4, amplitude=0.05, frequency=8.0)
+    plain = _pymeshlab(p, f, 800)
+    ones = _pymeshlab(p, f, 800, vertex_weights=np.ones(len(p)))
+    heavy = _pymeshlab(p, f, 800, vertex_weights=np.where(p[:, 0] < 0, 1000.0, 1.0))
+    share = [float(np.mean(v[:, 0] < 0)) for v, _ in (plain, ones, heavy)]
+    assert abs(share[0] - 0.5) < 0.1 and abs(share[1] - 0.5) < 0.1, share
+    assert share[2] > 0.75, share
+    assert all(abs(len(fc) - 800) <= 2 for _, fc in (plain, ones, heavy))

@@ -23,6 +23,9 @@ HYBRID_MIN_FACES = 100_000
 # show); the slivers fast-simplification leaves fall with it (1.8 % of the faces at 2, 0.03 % at 8
 # on the sphere), and pymeshlab's time grows with it (about 10 us per intermediate face).
 INTERMEDIATE_RATIO = 8
+# pymeshlab's own default, passed explicitly: its filter parameters persist between calls in one
+# process, so every call names each value it relies on.
+PLANAR_WEIGHT = 0.001
 
 
 def resolve_decimator(decimator: str, n_faces: int, target_faces: int) -> tuple[str, Optional[int]]:
@@ -99,15 +102,26 @@ def decimate(
     return out_p, out_f
 
 
-def _pymeshlab(positions, faces, target_faces):
+def _pymeshlab(positions, faces, target_faces, planar_weight=PLANAR_WEIGHT, vertex_weights=None):
+    """pymeshlab's quadric edge collapse with the bake's options.
+
+    ``planar_weight``: the weight of the planar quadrics that keep triangles well shaped in flat
+    regions (larger: rounder triangles, a looser fit). ``vertex_weights`` : (n,) float >= 1,
+    optional: per input vertex, a factor on the cost of collapsing edges at it (pymeshlab's
+    quality weighting); None collapses by the quadric error alone. Only bench/bench_range.py
+    changes either.
+    """
     try:
         import pymeshlab
     except ImportError as exc:  # pragma: no cover - required dependency
         raise UserError("pymeshlab is not installed: pip install pymeshlab") from exc
     ms = pymeshlab.MeshSet()
+    extra = {} if vertex_weights is None else {"v_scalar_array": np.asarray(vertex_weights, dtype=np.float64)}
     ms.add_mesh(
         pymeshlab.Mesh(
-            vertex_matrix=np.asarray(positions, dtype=np.float64), face_matrix=np.asarray(faces, dtype=np.int32)
+            vertex_matrix=np.asarray(positions, dtype=np.float64),
+            face_matrix=np.asarray(faces, dtype=np.int32),
+            **extra,
         )
     )
     ms.meshing_remove_duplicate_vertices()
@@ -120,7 +134,9 @@ def _pymeshlab(positions, faces, target_faces):
             preservetopology=True,
             optimalplacement=True,
             planarquadric=True,
+            planarweight=float(planar_weight),
             qualitythr=0.3,
+            qualityweight=vertex_weights is not None,
             autoclean=True,
         )
     ms.meshing_remove_unreferenced_vertices()
