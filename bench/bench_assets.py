@@ -7,6 +7,7 @@ Usage (from the repository root)::
     python -m bench.bench_assets --data DIR --res 512 --meshes teapot spot
     python -m bench.bench_assets --data DIR --uv-quality best --json bench/results/assets.json
     python -m bench.bench_assets --data DIR --faces 3000 --unwrap-only     # the atlas alone
+    python -m bench.bench_assets --data DIR --decimator fast --low-normals minimax
 
 Per mesh (the high-poly read from ``--data``, the low-poly its decimation to ``--faces`` faces, or
 for ``spot_cage`` the control mesh): covered texels (fraction of the map whose centre a face
@@ -59,7 +60,7 @@ def range_ratio(manifest):
     return float((acc.max() - acc.min()) / max(hi - lo, noise, 1e-30)), float(lo), float(hi)
 
 
-def measure(name, data, res, faces, uv_quality, folder):
+def measure(name, data, res, faces, uv_quality, folder, decimator="auto", low_normals="auto"):
     """Bake one mesh; its row."""
     from pipeline.bake import BakeConfig, bake
 
@@ -75,6 +76,8 @@ def measure(name, data, res, faces, uv_quality, folder):
             out=os.path.join(folder, name),
             resolution=res,
             uv_quality=uv_quality,
+            decimator=decimator,
+            low_normals=low_normals,
             quiet=True,
             force=True,
         )
@@ -170,6 +173,8 @@ def main(argv=None):
     p.add_argument("--res", type=int, default=2048)
     p.add_argument("--faces", type=int, default=2000, help="decimation target (default 2000)")
     p.add_argument("--uv-quality", choices=("fast", "best"), default="fast")
+    p.add_argument("--decimator", choices=("auto", "hybrid", "pymeshlab", "fast"), default="auto")
+    p.add_argument("--low-normals", choices=("auto", "file", "smooth", "minimax"), default="auto")
     p.add_argument("--unwrap-only", action="store_true", help="decimate and unwrap only, no bake")
     p.add_argument("--json", help="write the rows here")
     args = p.parse_args(argv)
@@ -189,7 +194,9 @@ def main(argv=None):
     print(head)
     with tempfile.TemporaryDirectory() as folder:
         for name in args.meshes:
-            r = measure(name, args.data, args.res, args.faces, args.uv_quality, folder)
+            r = measure(
+                name, args.data, args.res, args.faces, args.uv_quality, folder, args.decimator, args.low_normals
+            )
             rows.append(r)
             util = f"{r['utilisation']:.3f}" if r["utilisation"] is not None else "-"
             unwrap = f"{r['unwrap_s']:.2f}" if r["unwrap_s"] is not None else "-"

@@ -76,9 +76,10 @@ def add_bake_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--low-normals",
-        choices=("auto", "file", "smooth"),
+        choices=("auto", "file", "smooth", "minimax"),
         default="auto",
-        help="low-poly normals from the file (auto: when present) or smooth",
+        help="low-poly normals from the file (auto: when present), else smooth (area-weighted) or minimax "
+        "(least largest angle to the faces around a vertex: the least ray tilt at creases)",
     )
     p.add_argument(
         "--unwrap",

@@ -1,6 +1,6 @@
 """Real meshes bake as well as the plane: heights from the surface itself (stray hits rejected,
 misses answered by the closest point), an atlas that uses the texture, warnings with numbers, and
-the high-poly stored for compare. Data: tests/data (teapot, spot, bumpy cube) and generated meshes.
+the high-poly stored for compare. Data: tests/data (teapot, fandisk, spot, bumpy cube) and generated meshes.
 """
 
 import json
@@ -31,7 +31,7 @@ def accepted_heights(manifest):
     return h[mask & ~miss]
 
 
-@pytest.mark.parametrize("name", ["teapot.obj", "spot/spot_triangulated.obj", "bumpy-cube.obj"])
+@pytest.mark.parametrize("name", ["teapot.obj", "fandisk.obj", "spot/spot_triangulated.obj", "bumpy-cube.obj"])
 def test_depth_range_comes_from_the_surface(name, tmp_path):
     """Decimated to 2000 faces and baked at 512²: the range is at most twice the robust range
     (p0.1 .. p99.9) of the accepted heights (the teapot's was 3.5 x before: rays grazing its
@@ -59,6 +59,26 @@ def test_teapot_depth_range_at_1024(tmp_path):
     lo, hi = np.percentile(h, [0.1, 99.9])
     assert (h.max() - h.min()) <= 2.1 * (hi - lo), (h.min(), h.max(), lo, hi)
     assert m["stats"]["stray_test"]["skimming"]["rejected"] > 0 and m["stats"]["miss_rate"] < 0.001
+
+
+@pytest.mark.parametrize("name", ["teapot.obj", "fandisk.obj", "spot/spot_triangulated.obj", "bumpy-cube.obj"])
+def test_fast_decimation_with_minimax_normals_keeps_the_range_within_twice_the_robust_range(name, tmp_path):
+    """At 1024² the defaults (pymeshlab's closer fit, area-weighted normals) leave the teapot at
+    2.01 and fandisk at 2.08: real relief at the knob and rays tilted 45-75° from their faces at
+    creases (docs/BAKING.md). fast-simplification's decimation with minimax normals (the least
+    largest tilt of a ray against the faces around its vertex): teapot 1.53, fandisk 1.69, spot
+    1.40, bumpy cube 1.59 (every shared mesh 1.07-1.80 at 1024² and 2048²)."""
+    out = tmp_path / "a"
+    args = ["bake", str(mesh_file(name)), "--out", str(out), "--resolution", "1024", "--quiet"]
+    assert main([*args, "--decimator", "fast", "--low-normals", "minimax"]) == 0
+    m = json.loads((out / "asset.json").read_text())
+    m["_dir"] = str(out)
+    h = accepted_heights(m)
+    lo, hi = np.percentile(h, [0.1, 99.9])
+    assert (h.max() - h.min()) <= 2.0 * (hi - lo), (h.min(), h.max(), lo, hi)
+    low = m["inputs"]["low"]
+    assert low["normals_source"] == "minimax" and low["decimator"] == "fast"
+    assert m["stats"]["miss_rate"] < 0.001
 
 
 @pytest.mark.parametrize(

@@ -8,7 +8,7 @@ import pytest
 
 from pipeline.asset.files import atomic_path, atomic_write, file_sha256
 from pipeline.geometry.components import connected_components, face_groups
-from pipeline.geometry.normals import face_cross, smooth_normals, weld_positions
+from pipeline.geometry.normals import MINIMAX_SUBSET, face_cross, minimax_directions, smooth_normals, weld_positions
 
 
 def _components_by_search(n, a, b):
@@ -67,6 +67,58 @@ def test_smooth_normals_weighting_and_the_zero_fallback():
     angle = smooth_normals(p, f, weld=False, weighting="angle")[0]
     assert area[2] < angle[2]  # the big tilted face dominates the area weighting
     np.testing.assert_allclose(smooth_normals(np.zeros((3, 3)), np.array([[0, 1, 2]])), [[0, 0, 1]] * 3)
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 7, MINIMAX_SUBSET, MINIMAX_SUBSET + 1, 17, 40])
+def test_minimax_directions_are_the_centres_of_the_smallest_caps(k):
+    """Every vector lies within the cap; no direction nearby holds them all in a smaller one
+    (20,000 random directions within 3 degrees of each answer); sets larger than the exact
+    search's subset agree with the exact search over all their candidates."""
+    from pipeline.geometry.normals import _exact_caps
+
+    rng = np.random.default_rng(k)
+    n = rng.normal(size=(60, k, 3)) * [0.6, 0.6, 0.0] + [0.0, 0.0, 1.0]  # within 90° of +z
+    n /= np.linalg.norm(n, axis=2, keepdims=True)
+    d, cover = minimax_directions(n)
+    assert (cover > 0).all()
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.einsum("vkj,vj->vk", n, d).min(axis=1), cover, atol=1e-15)
+    if k > MINIMAX_SUBSET:
+        np.testing.assert_allclose(cover, _exact_caps(n)[1], atol=1e-14)
+    for row in range(0, 60, 6):
+        trial = d[row] + rng.normal(size=(20000, 3)) * 0.05 * rng.random((20000, 1))
+        trial /= np.linalg.norm(trial, axis=1, keepdims=True)
+        assert (trial @ n[row].T).min(axis=1).max() <= cover[row] + 1e-12
+
+
+def test_minimax_normals_split_creases_evenly_whatever_the_faces_areas():
+    """On a cube's edge and corner the minimax normal is the bisector, (1, 1, 0) / sqrt 2 and
+    (1, 1, 1) / sqrt 3 exactly, however the faces are cut; the area-weighted normal leans to the
+    bigger faces. A fan with no direction within 90 degrees of every face keeps the area normal."""
+    # vertex 0 on the edge x = y = 0 of the quarter space x, y >= 0: one big face in the plane
+    # y = 0 (normal -y), three slivers in the plane x = 0 (normal -x); all turn outwards
+    p = np.array([[0, 0, 0], [4, 0, 0], [0, 0, 4], [0, 1, 0], [0, 1, 1], [0, 0.2, 1], [0, 0, 1.0]])
+    f = np.array([[0, 1, 2], [0, 4, 3], [0, 5, 4], [0, 6, 5]])
+    fn = face_cross(p, f)
+    assert np.allclose(fn[0] / np.linalg.norm(fn[0]), [0, -1, 0]) and np.allclose(
+        fn[1:] / np.linalg.norm(fn[1:], axis=1, keepdims=True), [-1, 0, 0]
+    )
+    edge = smooth_normals(p, f, weld=False, weighting="minimax")[0]
+    np.testing.assert_allclose(edge, [-(0.5**0.5), -(0.5**0.5), 0.0], atol=1e-12)
+    area = smooth_normals(p, f, weld=False)[0]
+    assert abs(area[1]) > abs(area[0]) + 0.3  # the big face dominates
+    import trimesh
+
+    box = trimesh.creation.box()  # two triangles a side: corners touch one or two of each side
+    bp, bf = np.asarray(box.vertices), np.asarray(box.faces)
+    corner = smooth_normals(bp, bf, weighting="minimax")
+    np.testing.assert_allclose(corner, np.sign(bp) / 3**0.5, atol=1e-12)
+    # a fin: two faces back to back around vertex 0, plus one at right angles
+    fin_p = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]])
+    fin_f = np.array([[0, 1, 2], [0, 2, 1], [0, 3, 1]])
+    np.testing.assert_allclose(
+        smooth_normals(fin_p, fin_f, weld=False, weighting="minimax"), smooth_normals(fin_p, fin_f, weld=False)
+    )
 
 
 def test_compiled_cross_products_and_normal_sums_match_numpy_to_the_bit(monkeypatch):

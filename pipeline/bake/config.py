@@ -39,8 +39,11 @@ class BakeConfig:
         None = measured from the meshes (see pipeline.bake.distances.default_distances).
     normal_y : {'gl', 'dx'}
         Green-channel convention of the written normal maps.
-    low_normals : {'auto', 'file', 'smooth'}
-        Low-poly vertex normals: from the file (auto: when present) or smooth (area-weighted).
+    low_normals : {'auto', 'file', 'smooth', 'minimax'}
+        Low-poly vertex normals: from the file (auto: when present), else computed over vertices
+        welded by position: 'smooth' area-weighted; 'minimax' the direction of least largest angle
+        to the faces around each vertex (rays tilt least against their faces at creases:
+        docs/BAKING.md).
     unwrap : {'auto', 'keep', 'force'}
         'keep' the low-poly's UVs (error if missing/invalid), 'force' xatlas, 'auto' keep when valid.
     max_chart_area : float or None
@@ -123,8 +126,8 @@ class BakeConfig:
             validate_name(self.name)
         if self.normal_y not in NORMAL_Y:
             raise UserError(f"normal_y must be one of {', '.join(NORMAL_Y)}, not {self.normal_y!r}")
-        if self.low_normals not in ("auto", "file", "smooth"):
-            raise UserError(f"low_normals must be auto, file or smooth, not {self.low_normals!r}")
+        if self.low_normals not in ("auto", "file", "smooth", "minimax"):
+            raise UserError(f"low_normals must be auto, file, smooth or minimax, not {self.low_normals!r}")
         if self.unwrap not in ("auto", "keep", "force"):
             raise UserError(f"unwrap must be auto, keep or force, not {self.unwrap!r}")
         if self.uv_quality not in ("fast", "best"):

@@ -91,9 +91,10 @@ def prepare_low(cfg: BakeConfig, high: Mesh, stage: Stages, log: Callable[[str],
 
     if cfg.low_normals == "file" and normals is None:
         raise UserError("--low-normals file: the low-poly file has no vertex normals", cfg.low)
-    if normals is None or cfg.low_normals == "smooth":
-        normals = smooth_normals(positions, faces)
-        info["normals_source"] = "smooth"
+    if normals is None or cfg.low_normals in ("smooth", "minimax"):
+        rule = "minimax" if cfg.low_normals == "minimax" else "area"
+        normals = smooth_normals(positions, faces, weighting=rule)
+        info["normals_source"] = "minimax" if rule == "minimax" else "smooth"
     else:
         info["normals_source"] = "file"
 

@@ -5,9 +5,12 @@ to the bit, tests/test_geometry_kernels.py).
 
 Counter-clockwise faces have outward normals. Vertex normals are sums of face normals over the
 faces around a vertex, weighted by face area (the face cross product's length is twice the area)
-or by the corner angle, then normalised; a vertex whose sum vanishes gets +Z (never NaN).
+or by the corner angle, then normalised; a vertex whose sum vanishes gets +Z (never NaN). The
+minimax rule instead takes the direction whose largest angle to the faces around the vertex is
+least (:func:`minimax_directions`; derivation in docs/BAKING.md).
 """
 
+from itertools import combinations
 from typing import Literal
 
 import numpy as np
@@ -97,7 +100,7 @@ def smooth_normals(
     positions: np.ndarray,
     faces: np.ndarray,
     weld: bool = True,
-    weighting: Literal["area", "angle"] = "area",
+    weighting: Literal["area", "angle", "minimax"] = "area",
     cross: np.ndarray | None = None,
 ) -> np.ndarray:
     """Smooth unit vertex normals.
@@ -111,9 +114,13 @@ def smooth_normals(
     weld : bool
         Average over vertices at the same position (so UV-split copies get one normal and rays
         do not jump across seams).
-    weighting : {'area', 'angle'}
+    weighting : {'area', 'angle', 'minimax'}
         'area': each face counts with its area. 'angle': each face's unit normal counts with the
         corner angle (radians) at the vertex (less sensitive to how a surface is triangulated).
+        'minimax': the direction of least largest angle to the faces around the vertex (over the
+        welded group with ``weld``), whatever their areas: the least tilt of any ray against its
+        face, where a bake casts rays along the normals; the area-weighted normal where no
+        direction lies within 90° of every face (a folded fan).
     cross : (m, 3) float64, optional
         ``face_cross(positions, faces)`` when the caller has it already (not modified).
 
@@ -135,10 +142,10 @@ def smooth_normals(
             cos = np.einsum("ij,ij->i", a, b) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
             angles.append(np.arccos(np.clip(cos, -1.0, 1.0)))
         weight = np.concatenate(angles)
-    elif weighting == "area":
+    elif weighting in ("area", "minimax"):
         weight = None
     else:
-        raise ValueError(f"weighting must be 'area' or 'angle', not {weighting!r}")
+        raise ValueError(f"weighting must be 'area', 'angle' or 'minimax', not {weighting!r}")
     kernel = _kernels()
     if not weld:
         group = np.arange(len(positions))
@@ -160,6 +167,8 @@ def smooth_normals(
             w = np.tile(fn[:, j], 3)
             columns.append(np.bincount(corner_group, weights=w if weight is None else w * weight, minlength=k))
         sums = np.stack(columns, axis=1)
+    if weighting == "minimax":
+        sums = _minimax_groups(fn, faces, group, k, sums)
     normals = sums[group]
     # np.linalg.norm(normals, axis=1) in its order, without the slow row reduction
     length = np.sqrt(normals[:, 0] * normals[:, 0] + normals[:, 1] * normals[:, 1] + normals[:, 2] * normals[:, 2])
@@ -167,3 +176,125 @@ def smooth_normals(
     normals[fallback] = (0.0, 0.0, 1.0)
     length[fallback] = 1.0
     return normals / length[:, None]
+
+
+# The exact search runs over at most this many normals of a vertex at once: C(10, 3) + C(10, 2) + 10
+# candidate directions, each against the 10.
+MINIMAX_SUBSET = 10
+MINIMAX_ROUNDS = 16  # rounds of the active-set search for fans of more normals
+
+
+def _minimax_groups(
+    face_cross_: np.ndarray, faces: np.ndarray, group: np.ndarray, k: int, sums: np.ndarray
+) -> np.ndarray:
+    """Per welded group, the minimax direction of its faces' unit normals; ``sums`` (the area
+    sums, (k, 3)) where it does not exist (a folded fan) or no face has an area."""
+    length = np.linalg.norm(face_cross_, axis=1)
+    ok = length > 0
+    unit = np.zeros_like(face_cross_)
+    unit[ok] = face_cross_[ok] / length[ok, None]
+    # (group, face) pairs once each: a face touches a group at one corner unless it is degenerate
+    pair_group = group[np.asarray(faces).T.reshape(-1)]
+    pair_face = np.tile(np.arange(len(faces)), 3)
+    keep = ok[pair_face]
+    key = np.sort(pair_group[keep] * np.int64(len(faces)) + pair_face[keep])
+    key = key[np.concatenate([[True], key[1:] != key[:-1]])] if len(key) else key
+    pair_group, pair_face = key // len(faces), key % len(faces)
+    count = np.bincount(pair_group, minlength=k)
+    start = np.concatenate([[0], np.cumsum(count)[:-1]])
+    out = np.array(sums, dtype=np.float64)
+    for valence in np.unique(count[count > 0]):
+        members = np.flatnonzero(count == valence)
+        idx = start[members][:, None] + np.arange(valence)
+        direction, cover = minimax_directions(unit[pair_face[idx]])
+        good = cover > 0
+        out[members[good]] = direction[good]
+    return out
+
+
+def minimax_directions(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The unit direction of least largest angle to each set of unit vectors, exactly.
+
+    For each row, ``c`` maximises ``min_i c . n_i``: the centre of the smallest spherical cap
+    holding the vectors. The optimum is a vector itself, the normalised mean of two, or the
+    direction equidistant from three (the cap's boundary passes through at most three of them),
+    so it is the best of those candidates. Sets of more than ``MINIMAX_SUBSET`` vectors are
+    searched over subsets: the last subset's support (the 3 vectors nearest its cap's boundary)
+    plus the vectors furthest from its centre, until a subset's cap holds every vector (it is then
+    the whole set's: a cap holding them all is no smaller than any subset's). Each round keeps the
+    support, so the caps only grow.
+
+    Parameters
+    ----------
+    normals : (v, k, 3) float
+        Unit vectors, ``k >= 1``.
+
+    Returns
+    -------
+    direction : (v, 3) float64
+        Unit length where ``cover > 0``.
+    cover : (v,) float64
+        ``min_i direction . n_i``, the cosine of the cap's radius; <= 0 where no direction lies
+        within 90° of every vector (a folded fan: ``direction`` is then not meaningful), -inf where
+        the search did not settle in ``MINIMAX_ROUNDS`` rounds.
+    """
+    normals = np.asarray(normals, dtype=np.float64)
+    v, k, _ = normals.shape
+    if k <= MINIMAX_SUBSET:
+        return _exact_caps(normals)
+    direction = np.zeros((v, 3))
+    cover = np.full(v, -np.inf)
+    centre = normals.mean(axis=1)
+    support = np.zeros((v, 0), dtype=np.int64)
+    todo = np.arange(v)
+    for _ in range(MINIMAX_ROUNDS):
+        vecs = normals[todo]
+        furthest = np.argsort(np.einsum("vkj,vj->vk", vecs, centre[todo]), axis=1, kind="stable")
+        # repeats of a support vector among the furthest only waste a slot of the search
+        subset = np.concatenate([support[todo], furthest[:, : MINIMAX_SUBSET - support.shape[1]]], axis=1)
+        sub = np.take_along_axis(vecs, subset[:, :, None], axis=1)
+        d, c = _exact_caps(sub)
+        whole = np.einsum("vkj,vj->vk", vecs, d).min(axis=1)
+        done = whole >= c - 1e-12
+        direction[todo[done]], cover[todo[done]] = d[done], whole[done]
+        if support.shape[1] == 0:
+            support = np.zeros((v, 3), dtype=np.int64)
+        nearest = np.argsort(np.einsum("vkj,vj->vk", sub, d), axis=1, kind="stable")[:, :3]
+        support[todo] = np.take_along_axis(subset, nearest, axis=1)
+        centre[todo] = d
+        todo = todo[~done]
+        if len(todo) == 0:
+            break
+    return direction, cover
+
+
+def _exact_caps(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`minimax_directions` by trying every candidate: (v, k, 3) -> (v, 3), (v,)."""
+    v, k, _ = normals.shape
+    pairs = np.array(list(combinations(range(k), 2)), dtype=np.int64).reshape(-1, 2)
+    triples = np.array(list(combinations(range(k), 3)), dtype=np.int64).reshape(-1, 3)
+    n_cand = k + len(pairs) + len(triples)
+    best = np.zeros((v, 3))
+    cover = np.full(v, -np.inf)
+    # candidates x vectors per vertex: chunks of about 4M dot products
+    step = max(1, (1 << 22) // max(1, n_cand * k))
+    for lo in range(0, v, step):
+        n = normals[lo : lo + step]
+        a = n[:, triples[:, 0]]
+        # equidistant from three: the normal of the plane through their tips, on their side
+        c = np.cross(n[:, triples[:, 1]] - a, n[:, triples[:, 2]] - a)
+        c *= np.where(np.einsum("vtj,vtj->vt", c, a) < 0, -1.0, 1.0)[:, :, None]
+        cand = np.concatenate([n, n[:, pairs[:, 0]] + n[:, pairs[:, 1]], c], axis=1)
+        length = np.sqrt((cand * cand).sum(axis=2))
+        valid = length > 1e-12
+        cand /= np.where(valid, length, 1.0)[:, :, None]
+        x, y, z = cand[:, :, 0], cand[:, :, 1], cand[:, :, 2]
+        score = np.full(x.shape, np.inf)
+        for i in range(k):  # the least dot product over the vectors, one vector at a time
+            np.minimum(score, x * n[:, i, None, 0] + y * n[:, i, None, 1] + z * n[:, i, None, 2], out=score)
+        score[~valid] = -np.inf
+        pick = score.argmax(axis=1)  # the first of equal scores: the order above
+        rows = np.arange(len(n))
+        best[lo : lo + step] = cand[rows, pick]
+        cover[lo : lo + step] = score[rows, pick]
+    return best, cover
