@@ -167,18 +167,21 @@ def main_unwrap(args):
 
 
 def main(argv=None):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from pipeline.bake.config import LOW_NORMALS
+    from pipeline.bake.lowpoly import DECIMATORS
+
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True, help="folder holding the meshes (e.g. ../shared/data/meshes)")
     p.add_argument("--meshes", nargs="*", default=list(MESHES), choices=list(MESHES))
     p.add_argument("--res", type=int, default=2048)
     p.add_argument("--faces", type=int, default=2000, help="decimation target (default 2000)")
     p.add_argument("--uv-quality", choices=("fast", "best"), default="fast")
-    p.add_argument("--decimator", choices=("auto", "hybrid", "pymeshlab", "fast"), default="auto")
-    p.add_argument("--low-normals", choices=("auto", "file", "smooth", "minimax"), default="auto")
+    p.add_argument("--decimator", choices=DECIMATORS, default="auto")
+    p.add_argument("--low-normals", choices=LOW_NORMALS, default="auto")
     p.add_argument("--unwrap-only", action="store_true", help="decimate and unwrap only, no bake")
     p.add_argument("--json", help="write the rows here")
     args = p.parse_args(argv)
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     if args.unwrap_only:
         rows = main_unwrap(args)
         if args.json:

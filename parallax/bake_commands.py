@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 
-from pipeline.bake.config import BakeConfig
+from pipeline.bake.config import LOW_NORMALS, BakeConfig
 from pipeline.errors import UserError
 
 
@@ -76,7 +76,7 @@ def add_bake_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--low-normals",
-        choices=("auto", "file", "smooth", "minimax"),
+        choices=LOW_NORMALS,
         default="auto",
         help="low-poly normals from the file (auto: when present), else smooth (area-weighted) or minimax "
         "(least largest angle to the faces around a vertex: the least ray tilt at creases)",

@@ -9,6 +9,7 @@ from pipeline.errors import UserError
 
 MAX_RESOLUTION = 16384
 DEFAULT_PADDING = 16
+LOW_NORMALS = ("auto", "file", "smooth", "minimax")
 
 
 @dataclass(frozen=True)
@@ -126,8 +127,8 @@ class BakeConfig:
             validate_name(self.name)
         if self.normal_y not in NORMAL_Y:
             raise UserError(f"normal_y must be one of {', '.join(NORMAL_Y)}, not {self.normal_y!r}")
-        if self.low_normals not in ("auto", "file", "smooth", "minimax"):
-            raise UserError(f"low_normals must be auto, file, smooth or minimax, not {self.low_normals!r}")
+        if self.low_normals not in LOW_NORMALS:
+            raise UserError(f"low_normals must be one of {', '.join(LOW_NORMALS)}, not {self.low_normals!r}")
         if self.unwrap not in ("auto", "keep", "force"):
             raise UserError(f"unwrap must be auto, keep or force, not {self.unwrap!r}")
         if self.uv_quality not in ("fast", "best"):

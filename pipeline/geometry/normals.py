@@ -245,19 +245,21 @@ def minimax_directions(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     direction = np.zeros((v, 3))
     cover = np.full(v, -np.inf)
     centre = normals.mean(axis=1)
-    support = np.zeros((v, 0), dtype=np.int64)
+    support = None  # (v, 3) indices of each set's last cap boundary, after the first round
     todo = np.arange(v)
     for _ in range(MINIMAX_ROUNDS):
         vecs = normals[todo]
         furthest = np.argsort(np.einsum("vkj,vj->vk", vecs, centre[todo]), axis=1, kind="stable")
-        # repeats of a support vector among the furthest only waste a slot of the search
-        subset = np.concatenate([support[todo], furthest[:, : MINIMAX_SUBSET - support.shape[1]]], axis=1)
+        if support is None:
+            subset = furthest[:, :MINIMAX_SUBSET]
+        else:  # repeats of a support vector among the furthest only waste a slot of the search
+            subset = np.concatenate([support[todo], furthest[:, : MINIMAX_SUBSET - 3]], axis=1)
         sub = np.take_along_axis(vecs, subset[:, :, None], axis=1)
         d, c = _exact_caps(sub)
         whole = np.einsum("vkj,vj->vk", vecs, d).min(axis=1)
         done = whole >= c - 1e-12
         direction[todo[done]], cover[todo[done]] = d[done], whole[done]
-        if support.shape[1] == 0:
+        if support is None:
             support = np.zeros((v, 3), dtype=np.int64)
         nearest = np.argsort(np.einsum("vkj,vj->vk", sub, d), axis=1, kind="stable")[:, :3]
         support[todo] = np.take_along_axis(subset, nearest, axis=1)
